@@ -160,3 +160,49 @@ def test_unreachable_dask_address_fails_fast(tiny, tmp_path, monkeypatch):
               progress=False)
     assert time.perf_counter() - t0 < 30
     assert not (tmp_path / "out" / "points").exists()
+
+
+def test_a_finished_point_computed_from_an_edited_profile_runs_again(tiny, tmp_path):
+    """The profile file keeps its name but not its content: reusing the old
+    points would report results of a machine that no longer exists."""
+    from simsched.machine.profile import load_profile
+
+    machine = tmp_path / "machine.toml"
+    text = load_profile(MACHINE).source
+    base = open(text).read()
+    machine.write_text(base)
+    plan = plan_sweep(str(tiny), gpus=[1, 2], cpus=[0], policies=["work_stealing"],
+                      machines=[str(machine)])
+    out = tmp_path / "out"
+    first = sweep(plan, out, jobs=1, progress=False)
+    assert sorted(first.ran) == sorted(p.key for p, _ in plan) and first.stale == []
+    again = sweep(plan, out, jobs=1, progress=False)
+    assert again.ran == [] and again.stale == []
+    key = next(k for k in first.ran if ".2g" in k)
+    old = makespans(out, key)
+    slower = base.replace("bandwidth_GBps = 5.5", "bandwidth_GBps = 0.5")
+    assert slower != base
+    machine.write_text(slower)
+    edited = plan_sweep(str(tiny), gpus=[1, 2], cpus=[0], policies=["work_stealing"],
+                        machines=[str(machine)])
+    res = sweep(edited, out, jobs=1, progress=False)
+    assert sorted(res.stale) == sorted(res.ran) == sorted(first.ran) and res.skipped == []
+    fresh = sweep(edited, tmp_path / "fresh", jobs=1, progress=False)
+    assert np.array_equal(makespans(out, key), makespans(fresh.out, key))
+    assert makespans(out, key).sum() > old.sum()  # slower links: the edited machine's results
+    index = json.loads((out / "sweep.json").read_text())
+    assert {p["fingerprint"] for p in index["points"]} == \
+        {p["fingerprint"] for p in json.loads((fresh.out / "sweep.json").read_text())["points"]}
+
+
+def test_a_point_without_a_fingerprint_is_not_trusted(tiny, tmp_path):
+    plan = small_plan(tiny, policies=("round_robin",))
+    out = tmp_path / "out"
+    sweep(plan, out, jobs=1, progress=False)
+    index = json.loads((out / "sweep.json").read_text())
+    for p in index["points"][:2]:
+        del p["fingerprint"]
+    (out / "sweep.json").write_text(json.dumps(index))
+    res = sweep(plan, out, jobs=1, progress=False)
+    assert sorted(res.stale) == sorted(res.ran) == sorted(p["key"] for p in index["points"][:2])
+    assert len(res.skipped) == len(plan) - 2

@@ -19,14 +19,24 @@ A point is written (atomically) as soon as it completes, so an interrupted
 sweep keeps every finished point; running the same sweep again skips them
 and runs the rest.  A different sweep (another scenario, steps, seed, scale
 or calibration) into the same folder is refused rather than mixed.
+
+Each finished point is stored with a *fingerprint* of everything its result
+depends on: its resolved configuration, the full machine profile and CPU
+calibration it ran with (their contents, not their file names) and the
+simulator's own source code.  A finished point whose fingerprint no longer
+matches -- a profile file edited, a calibration refitted, the code changed --
+is run again rather than reused, so a resumed sweep never mixes results
+of different inputs.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +124,8 @@ class SweepResult:
     ran: list[str]
     skipped: list[str]
     summaries: dict[str, dict[str, Any]]
+    #: finished points found with another fingerprint, run again (a subset of ``ran``)
+    stale: list[str] = field(default_factory=list)
 
 
 # --------------------------------------------------------------------------- planning
@@ -310,9 +322,18 @@ def sweep(points: list[tuple[SweepPoint, ResolvedRun]], out: str | Path, *,
     first = points[0][1]
     identity = _identity(first)
     index = _open_index(out, identity, [p for p, _ in points])
-    done = {k for k, st in index["status"].items()
-            if st == "done" and (out / "points" / k / "run.json").is_file()}
+    prints = {p.key: point_fingerprint(r) for p, r in points}
+    finished_before = {k for k, st in index["status"].items()
+                       if st == "done" and (out / "points" / k / "run.json").is_file()}
+    stale = sorted(k for k in finished_before
+                   if k in prints and index["fingerprint"].get(k) != prints[k])
+    done = finished_before - set(stale)
     todo = [(p, r) for p, r in points if p.key not in done]
+    if stale and progress:
+        print(f"sweep: {len(stale)} finished point(s) were computed from other inputs (code, "
+              "machine profile or calibration changed since); running them again", flush=True)
+    for k in stale:
+        index["status"][k] = "pending"
     dask_client = _dask_client(address, client) if executor == "dask" and todo else None
     trace, _ = obtain_trace(first.scenario, cache, progress=progress)
     ran: list[str] = []
@@ -322,6 +343,7 @@ def sweep(points: list[tuple[SweepPoint, ResolvedRun]], out: str | Path, *,
     def finished(res: PointOutput) -> None:
         write_files(out / "points" / res.key, res.files)
         index["status"][res.key] = "done"
+        index["fingerprint"][res.key] = prints[res.key]
         summaries[res.key] = res.summary
         ran.append(res.key)
         _write_index(out, index, points, summaries)
@@ -347,7 +369,7 @@ def sweep(points: list[tuple[SweepPoint, ResolvedRun]], out: str | Path, *,
         if dask_client is not None and client is None:
             dask_client.close()
     _write_index(out, index, points, summaries)
-    return SweepResult(out, [p for p, _ in points], ran, sorted(done), summaries)
+    return SweepResult(out, [p for p, _ in points], ran, sorted(done), summaries, stale)
 
 
 def _run_local(groups: list[GroupJob], finished) -> None:
@@ -411,9 +433,36 @@ def _identity(run: ResolvedRun) -> dict[str, Any]:
             "calibration": run.cpu_model.source}
 
 
+def point_fingerprint(run: ResolvedRun) -> str:
+    """A digest of everything a point's result depends on (see the module doc).
+
+    The profile and calibration enter by content, since a sweep folder
+    outlives edits to the files they were read from; the trace enters through
+    the scenario's physics hash (the sweep identity) and the code fingerprint,
+    which covers the physics revision.
+    """
+    doc = {"config": run.describe(), "profile": repr(run.profile),
+           "calibration": repr((run.cpu_model.fits, run.cpu_model.machine)),
+           "scenario": scenario_hash(run.scenario.physics_dict()), "code": code_fingerprint()}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+@lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """A digest of the simulator's Python sources: any change to the code
+    that computes a result may change the result."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:20]
+
+
 def _open_index(out: Path, identity: dict, points: Iterable[SweepPoint]) -> dict:
     path = out / "sweep.json"
     status: dict[str, str] = {}
+    prints: dict[str, str | None] = {}
     if path.is_file():
         try:
             old = json.loads(path.read_text())
@@ -426,13 +475,14 @@ def _open_index(out: Path, identity: dict, points: Iterable[SweepPoint]) -> dict
             raise ConfigError(str(path), "identity", f"a different sweep ({', '.join(diff)} "
                               "differ) was written here; choose another --out")
         status = {p["key"]: p.get("status", "") for p in old.get("points", [])}
+        prints = {p["key"]: p.get("fingerprint") for p in old.get("points", [])}
     elif out.exists() and any(out.iterdir()):
         raise ConfigError(str(out), None, "exists, is not empty and holds no sweep.json: "
                           "refusing to write into it; choose another --out")
     for p in points:
         status.setdefault(p.key, "pending")
     return {"format": SWEEP_FORMAT, "version": SWEEP_VERSION, "identity": identity,
-            "status": status}
+            "status": status, "fingerprint": prints}
 
 
 def _write_index(out: Path, index: dict, points, summaries: dict) -> None:
@@ -441,6 +491,7 @@ def _write_index(out: Path, index: dict, points, summaries: dict) -> None:
     for p, _ in points:
         st = index["status"].get(p.key, "pending")
         rows.append({**p.row(), "status": st, "dir": f"points/{p.key}",
+                     "fingerprint": index["fingerprint"].get(p.key),
                      "summary": summaries.get(p.key)})
     doc = {k: index[k] for k in ("format", "version", "identity")} | {"points": rows}
     _atomic(out / "sweep.json", json.dumps(doc, indent=1, allow_nan=False))
