@@ -180,6 +180,7 @@ def record_traces(planned: list[PlannedPart], *, jobs: int, cache: str | Path | 
     try:
         if jobs == 1 or len(todo) == 1:
             for sc, a in zip(todo, args, strict=True):
+                bar.set_postfix_str(sc.name)  # the scene being recorded now
                 walls[sc.name] = _record(*a)[1]
                 bar.update(1)
             return walls
