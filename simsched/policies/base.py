@@ -36,7 +36,7 @@ import csv
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -183,11 +183,18 @@ class IterationView:
     owner: Callable[[int], int]
     #: now(): simulated seconds since the iteration started.
     now: Callable[[], float]
+    #: per PU kind, whether each partition can run there (built on first use:
+    #: thieves ask this for every ready partition of every victim)
+    _runnable: dict[str, list[bool]] = field(default_factory=dict, init=False, repr=False)
 
     def can_run(self, pu: int, partition: int) -> bool:
         """True if every task of ``partition`` has an implementation on ``pu``."""
-        cost = self.part_gpu_s if self.pus[pu].kind == "gpu" else self.part_cpu_s
-        return bool(np.isfinite(cost[partition]))
+        kind = self.pus[pu].kind
+        table = self._runnable.get(kind)
+        if table is None:
+            cost = self.part_gpu_s if kind == "gpu" else self.part_cpu_s
+            table = self._runnable[kind] = np.isfinite(cost).tolist()
+        return table[partition]
 
     def cost_s(self, pu: int, partition: int) -> float:
         """Estimated seconds of ``partition`` on ``pu`` (compute only)."""

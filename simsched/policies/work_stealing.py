@@ -29,6 +29,7 @@ class WorkStealing(MappedPolicy):
         # Ready partitions per holder, kept from the engine's callbacks so a
         # victim draw does not rescan every queue.
         self._ready: dict[int, dict[int, None]] = {p.id: {} for p in self.pus}
+        self._holder: dict[int, int] = {}  # ready partition -> the entry of _ready holding it
         return super().start_iteration(view)
 
     def acceptable(self, thief: int, partition: int) -> tuple[bool, str]:
@@ -39,12 +40,14 @@ class WorkStealing(MappedPolicy):
         holder = self.view.owner(partition)
         if holder in self._ready:
             self._ready[holder][partition] = None
+            self._holder[partition] = holder
         return None
 
     def partition_started(self, pu: int, partition: int, now: float) -> None:
         super().partition_started(pu, partition, now)
-        for held in self._ready.values():
-            held.pop(partition, None)
+        holder = self._holder.pop(partition, None)
+        if holder is not None:
+            self._ready[holder].pop(partition, None)
 
     def choose_victim(self, thief: int, now: float) -> int | None:
         if self.view is None:

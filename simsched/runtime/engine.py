@@ -141,6 +141,8 @@ class _Iteration:
         self.kind = [pu.kind for pu in engine.pus]
         self.node = [pu.node for pu in engine.pus]
         self.objs = [p.obj for p in g.partitions]
+        # can_run is asked for every ready partition of every victim a thief tries
+        self.runnable = {k: (np.asarray(v) < np.inf).tolist() for k, v in plan.part_s.items()}
 
     # -- setup ----------------------------------------------------------------
     def view(self, changed: bool) -> IterationView:
@@ -190,7 +192,7 @@ class _Iteration:
                 self._became_ready(p)
 
     def _can_run(self, pu: int, p: int) -> bool:
-        return self.plan.part_s[self.kind[pu]][p] < np.inf
+        return self.runnable[self.kind[pu]][p]
 
     # -- the run --------------------------------------------------------------
     def execute(self, changed: bool, step: int) -> IterationResult:
