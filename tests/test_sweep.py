@@ -133,16 +133,27 @@ def test_a_different_sweep_is_not_mixed_into_the_folder(tiny, tmp_path):
         sweep(other, foreign, jobs=1, progress=False)
 
 
-def test_dask_local_cluster_runs_the_same_sweep(tiny, tmp_path):
+def test_dask_local_cluster_runs_the_same_sweep(tiny, tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
+    import simsched.experiments.sweep as sweep_module
+
     plan = small_plan(tiny, policies=("work_stealing",))
     local = sweep(plan, tmp_path / "local", jobs=1, progress=False)
+    made, original = [], sweep_module.group_points
+
+    def recording(jobs, workers):
+        groups = original(jobs, workers)
+        made.append((workers, [len(g.jobs) for g in groups]))
+        return groups
+
+    monkeypatch.setattr(sweep_module, "group_points", recording)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   protocol="tcp", host="127.0.0.1",
                                   dashboard_address=":0") as cluster:
         res = sweep(plan, tmp_path / "dask", executor="dask", address=cluster.scheduler_address,
                     progress=False)
     assert sorted(res.ran) == sorted(local.ran)
+    assert made == [(2, [2, 2])]  # one lockstep group per worker thread
     for key in res.ran:
         assert np.array_equal(makespans(res.out, key), makespans(local.out, key))
 

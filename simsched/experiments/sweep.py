@@ -5,9 +5,10 @@ nothing and writes nothing).  The physics trace is obtained once, in this
 process; the points then run in parallel — a ``ProcessPoolExecutor`` over
 the machine's cores (spawn-safe: the job and its worker function are plain
 picklable data and a module-level function), or the same jobs on a
-dask.distributed cluster.  Locally the points run as lockstep groups, one
-per worker (:func:`group_points`, :func:`run_group`): a group builds each
-step's graph once and its plan once per plan family for all its points.
+dask.distributed cluster.  The points run as lockstep groups, one per
+worker process (or cluster worker thread) (:func:`group_points`,
+:func:`run_group`): a group builds each step's graph once and its plan once
+per plan family for all its points.
 
 Output folder::
 
@@ -306,7 +307,8 @@ def sweep(points: list[tuple[SweepPoint, ResolvedRun]], out: str | Path, *,
     runs in this process).  The local executor runs the points as lockstep
     groups, one per worker (:func:`group_points`); a group's points are
     written when the group ends.  executor ``"dask"`` with ``address``
-    (host:port) or an existing ``client`` runs one point per task.
+    (host:port) or an existing ``client`` runs the same lockstep groups,
+    one per worker thread of the cluster.
     on_point: called after each point is written.  tasks_at_worst: point key
     -> reference point key; such a point keeps the task records of its least
     efficient iteration against the reference (where
@@ -395,11 +397,16 @@ def _run_dask(client, jobs: list[PointJob], trace: Trace, finished) -> None:
     # Ship the trace once to every worker instead of with each job: a remote
     # worker need not see this machine's cache.
     shared = client.scatter(trace, broadcast=True)
-    futures = [client.submit(run_point, job, shared, pure=False, key=f"point-{job.point.key}")
-               for job in jobs]
+    # Lockstep groups, one per worker thread of the cluster, as locally: a
+    # group builds each step's graph once for all its points.
+    threads = sum(client.nthreads().values()) or 1
+    groups = group_points(jobs, threads)
+    futures = [client.submit(run_group, group, shared, pure=False,
+                             key=f"group-{group.jobs[0].point.key}") for group in groups]
     try:
         for fut in as_completed(futures):
-            finished(fut.result())
+            for res in fut.result():
+                finished(res)
     except BaseException:
         client.cancel(futures)
         raise
