@@ -324,7 +324,7 @@ def test_group_cache_reuses_subgraphs_and_gives_the_reference_graphs():
 @settings(max_examples=40, deadline=None)
 @given(st.integers(2, 7).flatmap(lambda n: st.tuples(
     st.just(n), st.lists(st.tuples(st.integers(0, n - 1), st.integers(0, n - 1)), max_size=8),
-    st.integers(1, 4), st.integers(0, 2**16))))
+    st.integers(1, 7), st.integers(0, 2**16))))
 def test_random_scenes_give_the_reference_graph(case):
     n, raw_pairs, iterations, seed = case
     pairs = sorted({(min(a, b), max(a, b)) for a, b in raw_pairs if a != b})

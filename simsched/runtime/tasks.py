@@ -22,7 +22,7 @@ Python object per task; :meth:`TaskGraph.task` materialises one on demand.
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -305,6 +305,48 @@ class GraphBuilder:
         self._acc_ptr.append(len(self._acc_data))
         self._labels.append(label)
         self._work.append(work if work is not None else (0, 0, 0))
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self._kind_code)
+
+    @property
+    def n_partitions(self) -> int:
+        return len(self._parts)
+
+    def repeat(self, tasks: range, parts: range, relabel: Callable[[str], str],
+               relabel_part: Callable[[str], str], phase_shift: int) -> None:
+        """Submit the tasks ``tasks`` again, in order: same kinds, sizes,
+        targets, work and accesses, labels ``relabel(label)``.  A task of one
+        of the partitions ``parts`` goes to that partition's copy (opened
+        here, in order, labelled ``relabel_part(label)``, its phase plus
+        ``phase_shift``), any other task to its original's partition.
+
+        For a builder whose step repeats a block of tasks over the same data
+        (the CG iterations): copying the tables costs a slice per column,
+        where submitting costs a call per task and a lookup per access.
+        """
+        lo, hi = tasks.start, tasks.stop
+        if tasks.step != 1 or not 0 <= lo <= hi <= self.n_tasks:
+            raise ScheduleError(f"repeat: {tasks} is not a block of submitted tasks")
+        if parts.step != 1 or not 0 <= parts.start <= parts.stop <= self.n_partitions:
+            raise ScheduleError(f"repeat: {parts} is not a block of open partitions")
+        shift = self.n_partitions - parts.start
+        for obj, phase, lab, group in self._parts[parts.start:parts.stop]:
+            self.partition(obj, phase + phase_shift, relabel_part(lab), group)
+        first = self.n_tasks
+        new_part = [p + shift if p in parts else p for p in self._part_of[lo:hi]]
+        for i, p in enumerate(new_part):
+            self._part_tasks[p].append(first + i)
+        self._part_of.extend(new_part)
+        for col in (self._kind_code, self._size, self._cpu, self._gpu, self._work):
+            col.extend(col[lo:hi])
+        self._labels.extend([relabel(lab) for lab in self._labels[lo:hi]])
+        a, b = self._acc_ptr[lo], self._acc_ptr[hi]
+        end = len(self._acc_data) - a
+        self._acc_ptr.extend([x + end for x in self._acc_ptr[lo + 1:hi + 1]])
+        self._acc_data.extend(self._acc_data[a:b])
+        self._acc_mode.extend(self._acc_mode[a:b])
 
     def build(self) -> TaskGraph:
         """Infer dependencies (submission order) and validate; see module doc."""

@@ -225,15 +225,34 @@ class _StepBuilder:
         partials = pq + pair_pq
         for o in members:
             self._setup(o, owned.get(o, []), part(o, "setup"))
+        blocks: dict[int, tuple[range, range]] = {}
         for k in range(1, iters + 1):
+            if k > 3:
+                # From iteration 2 on, iteration k touches exactly the data of
+                # iteration k - 2 (the search direction alternates between p0
+                # and p1), so its tasks are a copy of those with new labels.
+                self._repeat(*blocks[2 + k % 2], 2 + k % 2, k)
+                for o in members:
+                    phase[o] += 2 if split else 0
+                continue
+            t0, p0 = self.b.n_tasks, self.b.n_partitions
             for o in members:
                 self._cg_a(o, k, owned.get(o, []), rr, part(o, f"cg{k}a"))
             for o in members:
                 self._cg_b(o, k, partials, part(o, f"cg{k}b"))
+            blocks[k] = range(t0, self.b.n_tasks), range(p0, self.b.n_partitions)
         for o in members:
             p = part(o, "final")
             self.task("state_update", o, [*rr, self.vec(o, "dv", True), self.state(o)],
                       [*[1] * len(rr), 1, 3], p, f"obj{o}.state_update")
+
+    def _repeat(self, tasks: range, parts: range, j: int, k: int) -> None:
+        """Iteration ``j``'s tasks and partitions again as iteration ``k``: every
+        CG task label ends with its iteration, every CG partition label with
+        the iteration and its half (``a`` / ``b``)."""
+        cut, new = len(str(j)), str(k)
+        self.b.repeat(tasks, parts, lambda lab: lab[:-cut] + new,
+                      lambda lab: lab[:-cut - 1] + new + lab[-1], 2 * (k - j))
 
     def state(self, o: int) -> int:
         return self._datum((o, "state"), lambda: f"obj{o}.state", 2 * self.particles[o] * 3 * WORD,
@@ -337,15 +356,20 @@ def concat_graphs(subs: list[tuple[int, TaskGraph]], meta: dict) -> TaskGraph:
     n_pred = np.cumsum([0] + [len(sub.pred) for _, sub in subs])
 
     def cat(parts, dtype):
-        return np.concatenate([np.asarray(p, dtype=dtype) for p in parts]) if parts else \
-            np.zeros(0, dtype=dtype)
+        return np.concatenate(parts, dtype=dtype) if parts else np.zeros(0, dtype=dtype)
 
     gs = [sub for _, sub in subs]
+    part_of = cat([sub.partition + n_part[i] for i, sub in enumerate(gs)], np.int32)
+    # A partition's tasks are its ids in submission order: one stable sort
+    # for the whole graph instead of shifting every partition's tuple.
+    members = np.argsort(part_of, kind="stable").tolist()
+    ptr = np.cumsum(np.r_[0, np.bincount(part_of, minlength=int(n_part[-1]))]).tolist()
     partitions, labels, names = [], [], []
     for i, (g, sub) in enumerate(subs):
-        t0, p0 = int(n_task[i]), int(n_part[i])
+        p0 = int(n_part[i])
         partitions += [Partition(p0 + q.id, q.obj, q.phase, q.label,
-                                 tuple(t0 + t for t in q.tasks), g) for q in sub.partitions]
+                                 tuple(members[ptr[p0 + q.id]:ptr[p0 + q.id + 1]]), g)
+                       for q in sub.partitions]
         labels += sub.task_labels
         names += sub.data_names
     return TaskGraph(
@@ -353,13 +377,13 @@ def concat_graphs(subs: list[tuple[int, TaskGraph]], meta: dict) -> TaskGraph:
         kind_code=cat([np.array([kinds[k] for k in sub.kinds], dtype=np.int32)[sub.kind_code]
                        for sub in gs], np.int32),
         size=cat([sub.size for sub in gs], np.int64),
-        partition=cat([sub.partition + n_part[i] for i, sub in enumerate(gs)], np.int32),
+        partition=part_of,
         can_cpu=cat([sub.can_cpu for sub in gs], bool),
         can_gpu=cat([sub.can_gpu for sub in gs], bool),
-        acc_ptr=cat([[0]] + [sub.acc_ptr[1:] + n_acc[i] for i, sub in enumerate(gs)], np.int64),
+        acc_ptr=cat([[0], *(sub.acc_ptr[1:] + n_acc[i] for i, sub in enumerate(gs))], np.int64),
         acc_data=cat([sub.acc_data + n_data[i] for i, sub in enumerate(gs)], np.int64),
         acc_mode=cat([sub.acc_mode for sub in gs], np.int8),
-        pred_ptr=cat([[0]] + [sub.pred_ptr[1:] + n_pred[i] for i, sub in enumerate(gs)],
+        pred_ptr=cat([[0], *(sub.pred_ptr[1:] + n_pred[i] for i, sub in enumerate(gs))],
                      np.int64),
         pred=cat([sub.pred + n_task[i] for i, sub in enumerate(gs)], np.int64),
         data_names=names,
