@@ -37,6 +37,7 @@ from simsched.machine.profile import MachineProfile, load_profile
 from simsched.policies import POLICIES, DecisionLog, make_policy
 from simsched.runtime.bounds import area_bound_s
 from simsched.runtime.engine import Engine
+from simsched.runtime.heap import long_lived
 from simsched.runtime.machine import Machine
 from simsched.runtime.plan import build_plan, plan_structure
 from simsched.runtime.records import RunResult
@@ -280,10 +281,12 @@ def trace_graphs(trace: Trace, steps: int | None = None) -> list:
     by_digest: dict[bytes, Any] = {}
     graphs = []
     groups = GraphCache()  # solver groups unchanged since an earlier step are not rebuilt
-    for s, digest in enumerate(_step_digests(trace, n)):
-        if digest not in by_digest:
-            by_digest[digest] = step_graph(trace, s, groups)
-        graphs.append(by_digest[digest])
+    with long_lived() as settle:
+        for s, digest in enumerate(_step_digests(trace, n)):
+            if digest not in by_digest:
+                by_digest[digest] = step_graph(trace, s, groups)
+                settle()
+            graphs.append(by_digest[digest])
     with _CACHE_LOCK:
         _GRAPHS[key] = graphs
         while len(_GRAPHS) > _KEEP:
@@ -389,8 +392,10 @@ def execute(run: ResolvedRun, trace: Trace, graphs: list | None = None, *,
              if share_plans else None)
     engine = _SharedPlanEngine(machine, policy, costs, np.random.default_rng(run.seed),
                                plans=plans, uses=uses)
-    for step, graph in enumerate(graphs):
-        engine.run_iteration(graph, step)
+    with long_lived() as settle:
+        for step, graph in enumerate(graphs):
+            engine.run_iteration(graph, step)
+            settle()
     return RunResult(engine.results, engine.log, policy.name, run.profile.name)
 
 
@@ -529,11 +534,13 @@ def execute_group(runs: list[ResolvedRun], trace: Trace, graphs: list | None = N
                                       TaskCosts(r.profile, r.cpu_model),
                                       np.random.default_rng(r.seed), store=store)
     spent = [0.0] * len(runs)
-    for step, graph in enumerate(graphs):
-        for i, eng in enumerate(engines):
-            t0 = time.perf_counter()
-            eng.run_iteration(graph, step)
-            spent[i] += time.perf_counter() - t0
+    with long_lived() as settle:
+        for step, graph in enumerate(graphs):
+            for i, eng in enumerate(engines):
+                t0 = time.perf_counter()
+                eng.run_iteration(graph, step)
+                spent[i] += time.perf_counter() - t0
+            settle()
     if wall is not None:
         wall.extend({"graphs": round(graphs_s, 4), "plans": round(st.build_s, 4),
                      "simulate": round(spent[i] - engines[i].plan_s, 4)}
