@@ -86,8 +86,7 @@ def task_durations(graph: TaskGraph, machine: Machine, costs):
     work = graph.work if graph.work is not None else np.zeros((n, 3), dtype=np.int64)
     rows = np.column_stack([graph.kind_code, graph.size, work]).astype(np.int64)
     if n:
-        uniq, inverse = np.unique(rows, axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
+        uniq, inverse = _unique_rows(rows)
         ucpu, ugpu, ulaunch = (np.full(len(uniq), np.inf), np.full(len(uniq), np.inf),
                                np.zeros(len(uniq)))
         need_cpu = np.zeros(len(uniq), bool)
@@ -116,6 +115,20 @@ def task_durations(graph: TaskGraph, machine: Machine, costs):
             f"no implementation on any available PU ({machine.n_cpus} CPU workers, "
             f"{machine.n_gpus} GPUs)")
     return cpu, gpu, launch
+
+
+def _unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct rows of a 2-D int array and each row's index among them.
+
+    ``np.unique(axis=0)`` sorts the rows as opaque bytes, several times
+    slower than a lexsort of the columns for a graph's ~10^4 task rows.
+    """
+    order = np.lexsort(rows.T[::-1])
+    ordered = rows[order]
+    new = np.r_[True, np.any(ordered[1:] != ordered[:-1], axis=1)]
+    inverse = np.empty(len(rows), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return ordered[new], inverse
 
 
 @dataclass(frozen=True)
