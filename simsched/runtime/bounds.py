@@ -19,20 +19,42 @@ import numpy as np
 
 from simsched.runtime.tasks import TaskGraph
 
+try:  # the critical-path sweep is a compiled loop; plain Python is the fallback
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a declared dependency
+    njit = None
+
+
+def _finish_times(ptr: np.ndarray, pred: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Each task's earliest finish: the latest finish of its predecessors
+    (0 without any) plus its own weight.  Predecessors always precede their
+    task in submission order, so one pass in id order is a topological sweep."""
+    finish = np.empty(len(weight))
+    for t in range(len(weight)):
+        latest, some = 0.0, False
+        for k in range(ptr[t], ptr[t + 1]):
+            f = finish[pred[k]]
+            if not some or f > latest:
+                latest, some = f, True
+        finish[t] = latest + weight[t]
+    return finish
+
+
+# The sweep is sequential (each task waits on the maxima before it) and a
+# full-size step has ~10^4 tasks and up to ~4 x 10^5 edges, so it is compiled;
+# only max and one addition per task are involved, so the result is the same
+# to the bit with or without the compiler.
+if njit is not None:
+    _finish_times = njit(cache=True, boundscheck=False, fastmath=False)(_finish_times)
+
 
 def critical_path_s(graph: TaskGraph, fastest_s: np.ndarray) -> float:
     """Longest path through the task DAG; fastest_s: (n_tasks,) seconds."""
-    ptr, pred = graph.pred_ptr.tolist(), graph.pred.tolist()
-    weight = np.asarray(fastest_s, dtype=float).tolist()
-    finish = [0.0] * graph.n_tasks
-    get = finish.__getitem__
-    # Predecessors always precede their task in submission order, so one pass
-    # in id order is a topological sweep (plain lists: a step has ~10^4 tasks
-    # and ~10^6 edges, and a numpy call per task would cost more than its work).
-    for t in range(graph.n_tasks):
-        a, b = ptr[t], ptr[t + 1]
-        finish[t] = (max(map(get, pred[a:b])) if b > a else 0.0) + weight[t]
-    return float(max(finish)) if graph.n_tasks else 0.0
+    if not graph.n_tasks:
+        return 0.0
+    weight = np.ascontiguousarray(fastest_s, dtype=float)
+    return float(_finish_times(graph.pred_ptr.astype(np.int64), graph.pred.astype(np.int64),
+                               weight).max())
 
 
 def area_bound_s(cpu_s: np.ndarray, gpu_s: np.ndarray, n_cpus: int, n_gpus: int) -> float:
