@@ -103,9 +103,13 @@ class Task:
     work: tuple[int, int, int] | None = None  # (flops, bytes_read, bytes_written) per call
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Partition:
     """A group of tasks mapped and stolen as one (§5.1).
+
+    Slotted: a full-size trace's graphs hold ~10^6 partitions, and without a
+    per-instance dict each is built faster and costs the garbage collector
+    one object instead of two.
 
     obj: the physical object the partition belongs to (the §5.1 partition key;
         stable across steps).  phase: position of this piece in the object's
