@@ -146,3 +146,19 @@ def test_affine_costs_ratio_grows_with_size():
 
 def test_groups_of():
     assert groups_of(5, [(0, 1), (3, 4), (1, 2)]) == [[0, 1, 2], [3, 4]]
+
+
+def test_decisions_of_iterations_are_the_filtered_log_in_order():
+    from simsched.policies.base import DecisionLog
+
+    log = DecisionLog()
+    for it in range(4):
+        log.add(0.0, it, 0, "map", 1, "m", 1)
+        log.add(0.1, it, 1, "steal", 2, "s", 2, 0)
+        if it == 2:
+            log.add(0.2, it, -1, "note", reason="n")
+    picked = log.of_iterations({1, 3}, {"note"})
+    expected = [d for d in log.records if d.iteration in {1, 3} or d.kind == "note"]
+    assert picked == expected and len(picked) == 5
+    assert [d.iteration for d in picked] == [1, 1, 2, 3, 3]
+    assert log.of_iterations(set()) == []

@@ -131,8 +131,7 @@ def run_files(sim: Simulation, *, tasks: str | list[int] | None = "all",
                 (tr for i in detail for tr in result.iterations[i].transfers))
     # Filter before converting: a collision-heavy run logs millions of decisions.
     _records_to(bufs["decisions.csv"], Decision,
-                (d for d in result.log.records
-                 if d.iteration in keep or d.kind in RUN_LEVEL_DECISIONS))
+                result.log.of_iterations(keep, set(RUN_LEVEL_DECISIONS)))
     doc = run_document(sim, detail)
     if reference:
         doc["summary"]["reference"] = reference

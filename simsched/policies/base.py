@@ -108,6 +108,11 @@ class DecisionLog:
             self._built += [Decision(*r) for r in self._rows[len(self._built):]]
         return self._built
 
+    def of_iterations(self, iterations: set[int], kinds: set[str] = frozenset()) -> list[Decision]:
+        """The decisions of ``iterations`` and every decision of ``kinds``, in
+        log order; only those are built (a colliding run logs millions)."""
+        return [Decision(*r) for r in self._rows if r[1] in iterations or r[3] in kinds]
+
     def __len__(self) -> int:
         return len(self._rows)
 
