@@ -311,14 +311,17 @@ def test_group_cache_reuses_subgraphs_and_gives_the_reference_graphs():
     # count in some steps and not in others.
     trace = synthetic_trace(6, 30, [(0, 1), (1, 2), (4, 5)], 3, kinds=("fem", "springs"),
                             rng=np.random.default_rng(5), steps=6)
-    cache = GraphCache()
-    for s in range(trace.n_steps):
-        assert_same_graph(step_graph(trace, s, cache), reference_graph(trace, s))
     counts = trace.arrays["group_iterations"]
-    assert len(cache.groups) < len(counts)  # some group was reused ...
-    assert len(cache.groups) == len({(g % 3, int(c)) for g, c in enumerate(counts)})  # ... exactly
-    other = synthetic_trace(6, 30, [], 3)
-    assert_same_graph(step_graph(other, 0, cache), reference_graph(other, 0))  # new trace: fresh
+    for reuse_structure in (True, False):
+        cache = GraphCache(reuse_structure)
+        for s in range(trace.n_steps):
+            assert_same_graph(step_graph(trace, s, cache), reference_graph(trace, s))
+        # Contact counts and sizes never change here: both keys tell the same groups apart.
+        known = cache.structures if reuse_structure else cache.groups
+        assert len(known) < len(counts)  # some group was reused ...
+        assert len(known) == len({(g % 3, int(c)) for g, c in enumerate(counts)})  # ... exactly
+        other = synthetic_trace(6, 30, [], 3)
+        assert_same_graph(step_graph(other, 0, cache), reference_graph(other, 0))  # new: fresh
 
 
 @settings(max_examples=40, deadline=None)

@@ -50,10 +50,13 @@ produced the trace ran in float64; only the modelled storage is float32.)
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 import numpy as np
 
+from simsched.errors import ScheduleError
 from simsched.runtime.tasks import GraphBuilder, Partition, TaskGraph
 
 #: Bytes per stored value: float32 / int32, as the GPU implementation holds the data.
@@ -64,11 +67,9 @@ def step_graph(trace, step: int, cache: GraphCache | None = None) -> TaskGraph:
     """The task graph of one step of a loaded trace (format 1).
 
     With a ``cache`` (one per trace), each solver group's part of the graph
-    is looked up by everything it is built from (members, CG iterations,
-    pairs and contact counts, kernel sizes and work) and only new ones are
-    built: an object that stays isolated with the same iteration count gets
-    the same tasks at every step, and groups share no data, so the step graph
-    is their concatenation (identical to building it whole).
+    comes from an earlier step's where it can (see :class:`GraphCache`), and
+    groups share no data, so the step graph is their concatenation
+    (identical to building it whole).
     """
     return _StepBuilder(trace, step).build(cache)
 
@@ -82,16 +83,45 @@ def step_graphs(trace, steps=None) -> Iterator[TaskGraph]:
 
 
 class GraphCache:
-    """Solver-group subgraphs of one trace, keyed by what they are built from."""
+    """Solver-group subgraphs of one trace.
 
-    def __init__(self) -> None:
+    reuse_structure (default): a group is looked up by its structure alone
+    (members, CG iterations, pairs): the kinds of its tasks, their accesses,
+    dependencies, partitions and labels follow from that, and only the task
+    sizes, work and contact-list bytes follow from the step's counts, so a
+    known structure is refilled with this step's counts instead of being
+    submitted and having its dependencies inferred again.  Off: a group is
+    looked up by everything it is built from (structure, contact counts,
+    kernel sizes and work) and built in full when any of it changed.
+    Both give graphs identical to a full build.
+    """
+
+    def __init__(self, reuse_structure: bool = True) -> None:
+        self.reuse_structure = reuse_structure
         self.trace = None
+        #: full key -> subgraph (reuse_structure off)
         self.groups: dict[tuple, TaskGraph] = {}
+        #: structure key -> template (reuse_structure on)
+        self.structures: dict[tuple, _Template] = {}
 
-    def for_trace(self, trace) -> dict[tuple, TaskGraph]:
+    def for_trace(self, trace) -> GraphCache:
         if trace is not self.trace:  # another trace: nothing here applies
-            self.trace, self.groups = trace, {}
-        return self.groups
+            self.trace, self.groups, self.structures = trace, {}, {}
+        return self
+
+
+@dataclass(frozen=True)
+class _Template:
+    """A group's subgraph with what its counts fill in: task ``t``'s size
+    and work are those of kernel ``sources[task_source[t]]`` (a (kind,
+    owner) pair), datum ``contact_data[i]`` is pair ``contact_pairs[i]``'s
+    contact list."""
+
+    graph: TaskGraph
+    sources: list[tuple[str, object]]
+    task_source: np.ndarray
+    contact_data: np.ndarray
+    contact_pairs: list[tuple[int, int]]
 
 
 class _StepBuilder:
@@ -111,6 +141,10 @@ class _StepBuilder:
         self.trace = trace
         self.b = GraphBuilder()
         self._idx: dict[tuple, int] = {}
+        # The kernel (kind, owner) each submitted task takes its size and
+        # work from: what a template refills.
+        self._sources: dict[tuple, int] = {}
+        self._src: list[int] = []
         self.touching: dict[int, list[tuple[int, int]]] = {}
 
     @staticmethod
@@ -161,6 +195,7 @@ class _StepBuilder:
         """Submit one task; ``modes`` are access codes (1 read, 2 write, 3 read-write)."""
         size, work = self.kernels.get((kind, owner), (self._default_size(kind, owner), None))
         self.b.task_codes(kind, int(size), data, modes, part, label, work)
+        self._src.append(self._sources.setdefault((kind, owner), len(self._sources)))
 
     def _default_size(self, kind: str, owner) -> int:
         if isinstance(owner, tuple):
@@ -187,7 +222,12 @@ class _StepBuilder:
                 self._group(g, members, iters, owned)
             self.b.meta.update(meta)
             return self.b.build()
-        known = cache.for_trace(self.trace)
+        cache = cache.for_trace(self.trace)
+        if cache.reuse_structure:
+            subs = [(g, self._reused(cache.structures, g, members, iters, owned))
+                    for g, members, iters in self.groups]
+            return concat_graphs(subs, meta)
+        known = cache.groups
         by_owner: dict = {}
         for (kind, owner), row in self.kernels.items():
             by_owner.setdefault(owner, []).append((kind, row))
@@ -199,11 +239,48 @@ class _StepBuilder:
                    tuple(tuple(by_owner.get(x, ())) for x in (*members, *gpairs)))
             sub = known.get(key)
             if sub is None:
-                self.b, self._idx = GraphBuilder(), {}
-                self._group(g, members, iters, owned)
-                sub = known[key] = self.b.build()
+                sub = known[key] = self._built(g, members, iters, owned)
             subs.append((g, sub))
         return concat_graphs(subs, meta)
+
+    def _built(self, g: int, members: list[int], iters: int, owned) -> TaskGraph:
+        """The group's subgraph, submitted and inferred in full."""
+        self.b, self._idx, self._sources, self._src = GraphBuilder(), {}, {}, []
+        self._group(g, members, iters, owned)
+        return self.b.build()
+
+    def _reused(self, known: dict, g: int, members: list[int], iters: int,
+                owned) -> TaskGraph:
+        """The group's subgraph from the template of its structure (built
+        here the first time it occurs), refilled with this step's counts."""
+        member_set = set(members)
+        # Which pairs a member owns and touches, in step order, fixes every
+        # access list; the objects' kinds and sizes are the trace's.
+        key = (tuple(members), iters, tuple(p for p in self.pairs if p[0] in member_set),
+               tuple(tuple(self.touching.get(o, ())) for o in members))
+        tpl = known.get(key)
+        if tpl is None:
+            graph = self._built(g, members, iters, owned)
+            pairs = [k[0] for k in self._idx if k[1] == "contacts" and isinstance(k[0], tuple)]
+            known[key] = _Template(graph, list(self._sources),
+                                   np.asarray(self._src, dtype=np.int64),
+                                   np.asarray([self._idx[(p, "contacts")] for p in pairs],
+                                              dtype=np.int64), pairs)
+            return graph
+        return self._refill(tpl)
+
+    def _refill(self, tpl: _Template) -> TaskGraph:
+        rows = [self.kernels.get(src, (self._default_size(*src), None)) for src in tpl.sources]
+        size = np.asarray([int(z) for z, _ in rows], dtype=np.int64)[tpl.task_source]
+        work = np.asarray([w if w is not None else (0, 0, 0) for _, w in rows],
+                          dtype=np.int64).reshape(-1, 3)[tpl.task_source]
+        nbytes = tpl.graph.data_nbytes.copy()
+        contact_bytes = [self.contacts[p] * 6 * WORD for p in tpl.contact_pairs]
+        for d, nb in zip(tpl.contact_data.tolist(), contact_bytes, strict=True):
+            if nb < 0:  # what GraphBuilder.data refuses in a full build
+                raise ScheduleError(f"data {tpl.graph.data_names[d]}: negative size {nb} bytes")
+        nbytes[tpl.contact_data] = contact_bytes
+        return dataclasses.replace(tpl.graph, size=size, work=work, data_nbytes=nbytes)
 
     def _group(self, g: int, members: list[int], iters: int, owned) -> None:
         split = len(members) > 1
@@ -251,6 +328,7 @@ class _StepBuilder:
         CG task label ends with its iteration, every CG partition label with
         the iteration and its half (``a`` / ``b``)."""
         cut, new = len(str(j)), str(k)
+        self._src.extend(self._src[tasks.start:tasks.stop])
         self.b.repeat(tasks, parts, lambda lab: lab[:-cut] + new,
                       lambda lab: lab[:-cut - 1] + new + lab[-1], 2 * (k - j))
 
