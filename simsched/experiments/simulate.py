@@ -280,7 +280,7 @@ def trace_graphs(trace: Trace, steps: int | None = None) -> list:
             return _GRAPHS[key]
     by_digest: dict[bytes, Any] = {}
     graphs = []
-    groups = GraphCache()  # solver groups unchanged since an earlier step are not rebuilt
+    groups = GraphCache()  # a solver group whose structure recurs is refilled, not rebuilt
     with long_lived() as settle:
         for s, digest in enumerate(_step_digests(trace, n)):
             if digest not in by_digest:
