@@ -27,7 +27,8 @@ from simsched.experiments.simulate import RunConfig, obtain_trace, resolve
 from simsched.runtime.heap import long_lived
 from simsched.runtime.machine import Machine
 from simsched.runtime.plan import build_plan, plan_structure
-from simsched.workload.graph import GraphCache, step_graph
+from simsched.workload.graph import step_graph
+from simsched.workload.graph_cache import GraphCache
 
 PROFILE = "gtx295-quad-nehalem-2010"
 SCENARIOS = ("scenarios/falling-objects.toml", "scenarios/heterogeneous-objects.toml")

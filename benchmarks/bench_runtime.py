@@ -41,7 +41,8 @@ from simsched.policies.static import StaticPolicy
 from simsched.runtime.engine import Engine
 from simsched.runtime.machine import Machine
 from simsched.runtime.plan import build_plan
-from simsched.workload.graph import step_graph, step_graphs, synthetic_trace
+from simsched.workload.graph import step_graph, step_graphs
+from simsched.workload.synthetic import synthetic_trace
 from simsched.workload.trace import cache_root, find_cached, load_trace
 
 PROFILE = "gtx295-quad-nehalem-2010"

@@ -10,7 +10,8 @@ from test_runtime_helpers import TableCosts
 from simsched.policies.greedy import GreedyPolicy
 from simsched.runtime.engine import Engine
 from simsched.runtime.machine import Machine
-from simsched.workload.graph import step_graph, synthetic_trace
+from simsched.workload.graph import step_graph
+from simsched.workload.synthetic import synthetic_trace
 
 KINDS = ["fem_rotations", "fem_internal_forces", "build_rhs", "fem_stiffness_product",
          "contact_forces", "contact_stiffness_product", "cg_vector_ops", "cg_dot", "state_update",

@@ -16,7 +16,9 @@ from hypothesis import strategies as st
 
 from simsched.errors import ScheduleError
 from simsched.runtime.tasks import Access, GraphBuilder, TaskGraph, _infer_dependencies
-from simsched.workload.graph import GraphCache, step_graph, step_graphs, synthetic_trace
+from simsched.workload.graph import step_graph, step_graphs
+from simsched.workload.graph_cache import GraphCache
+from simsched.workload.synthetic import synthetic_trace
 
 R, W, RW = Access.READ, Access.WRITE, Access.READWRITE
 F64 = 4  # bytes per stored value (float32 / int32), as simsched.workload.graph.WORD

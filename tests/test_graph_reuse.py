@@ -11,7 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from simsched.errors import ScheduleError
-from simsched.workload.graph import GraphCache, step_graph, synthetic_trace
+from simsched.workload.graph import step_graph
+from simsched.workload.graph_cache import GraphCache
+from simsched.workload.synthetic import synthetic_trace
 from tests.test_graph_fast import assert_same_graph, reference_graph
 
 #: Every kind a step graph submits: kernel rows may carry any of them.

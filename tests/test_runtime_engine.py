@@ -252,7 +252,8 @@ def test_colliding_pair_on_two_gpus_copies_vectors_not_scalars():
     """
     from collections import Counter
 
-    from simsched.workload.graph import step_graph, synthetic_trace
+    from simsched.workload.graph import step_graph
+    from simsched.workload.synthetic import synthetic_trace
 
     trace = synthetic_trace(2, 100, [(0, 1)], 2)
     trace.arrays["group_iterations"][:] = 2

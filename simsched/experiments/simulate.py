@@ -42,7 +42,8 @@ from simsched.runtime.machine import Machine
 from simsched.runtime.plan import build_plan, plan_structure
 from simsched.runtime.records import RunResult
 from simsched.scenario import Scenario, load_scenario
-from simsched.workload.graph import GraphCache, step_graph
+from simsched.workload.graph import step_graph
+from simsched.workload.graph_cache import GraphCache
 from simsched.workload.trace import Trace, cache_root, find_cached, load_trace, trace_folder
 
 #: The Fig 3 machine and the paper's standard stealing: what a scenario that

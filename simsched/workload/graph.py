@@ -52,12 +52,13 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
 
 from simsched.errors import ScheduleError
-from simsched.runtime.tasks import GraphBuilder, Partition, TaskGraph
+from simsched.runtime.tasks import GraphBuilder, TaskGraph
+from simsched.workload.concat import concat_graphs
+from simsched.workload.graph_cache import GraphCache, GroupTemplate
 
 #: Bytes per stored value: float32 / int32, as the GPU implementation holds the data.
 WORD = 4
@@ -80,48 +81,6 @@ def step_graphs(trace, steps=None) -> Iterator[TaskGraph]:
     cache = GraphCache()
     for s in range(trace.n_steps) if steps is None else steps:
         yield step_graph(trace, int(s), cache)
-
-
-class GraphCache:
-    """Solver-group subgraphs of one trace.
-
-    reuse_structure (default): a group is looked up by its structure alone
-    (members, CG iterations, pairs): the kinds of its tasks, their accesses,
-    dependencies, partitions and labels follow from that, and only the task
-    sizes, work and contact-list bytes follow from the step's counts, so a
-    known structure is refilled with this step's counts instead of being
-    submitted and having its dependencies inferred again.  Off: a group is
-    looked up by everything it is built from (structure, contact counts,
-    kernel sizes and work) and built in full when any of it changed.
-    Both give graphs identical to a full build.
-    """
-
-    def __init__(self, reuse_structure: bool = True) -> None:
-        self.reuse_structure = reuse_structure
-        self.trace = None
-        #: full key -> subgraph (reuse_structure off)
-        self.groups: dict[tuple, TaskGraph] = {}
-        #: structure key -> template (reuse_structure on)
-        self.structures: dict[tuple, _Template] = {}
-
-    def for_trace(self, trace) -> GraphCache:
-        if trace is not self.trace:  # another trace: nothing here applies
-            self.trace, self.groups, self.structures = trace, {}, {}
-        return self
-
-
-@dataclass(frozen=True)
-class _Template:
-    """A group's subgraph with what its counts fill in: task ``t``'s size
-    and work are those of kernel ``sources[task_source[t]]`` (a (kind,
-    owner) pair), datum ``contact_data[i]`` is pair ``contact_pairs[i]``'s
-    contact list."""
-
-    graph: TaskGraph
-    sources: list[tuple[str, object]]
-    task_source: np.ndarray
-    contact_data: np.ndarray
-    contact_pairs: list[tuple[int, int]]
 
 
 class _StepBuilder:
@@ -262,14 +221,14 @@ class _StepBuilder:
         if tpl is None:
             graph = self._built(g, members, iters, owned)
             pairs = [k[0] for k in self._idx if k[1] == "contacts" and isinstance(k[0], tuple)]
-            known[key] = _Template(graph, list(self._sources),
+            known[key] = GroupTemplate(graph, list(self._sources),
                                    np.asarray(self._src, dtype=np.int64),
                                    np.asarray([self._idx[(p, "contacts")] for p in pairs],
                                               dtype=np.int64), pairs)
             return graph
         return self._refill(tpl)
 
-    def _refill(self, tpl: _Template) -> TaskGraph:
+    def _refill(self, tpl: GroupTemplate) -> TaskGraph:
         rows = [self.kernels.get(src, (self._default_size(*src), None)) for src in tpl.sources]
         size = np.asarray([int(z) for z, _ in rows], dtype=np.int64)[tpl.task_source]
         work = np.asarray([w if w is not None else (0, 0, 0) for _, w in rows],
@@ -418,103 +377,3 @@ class _StepBuilder:
             r], [*[1] * (len(partials) + 2 + len(qc)), 3, 3], p, f"obj{o}.cg_vector_ops.{k}")
         self.task("cg_dot", o, [r, self.scalar(f"obj{o}", "dot_rr")], [1, 2], p,
                   f"obj{o}.cg_dot.rr{k}")
-
-
-def concat_graphs(subs: list[tuple[int, TaskGraph]], meta: dict) -> TaskGraph:
-    """The graph of independent parts (no datum shared between them) in order:
-    ids, data and partitions follow on; ``subs`` is [(solver group, graph)]."""
-    kinds: dict[str, int] = {}
-    for _, sub in subs:
-        for k in sub.kinds:
-            kinds.setdefault(k, len(kinds))
-    n_task = np.cumsum([0] + [sub.n_tasks for _, sub in subs])
-    n_data = np.cumsum([0] + [sub.n_data for _, sub in subs])
-    n_part = np.cumsum([0] + [sub.n_partitions for _, sub in subs])
-    n_acc = np.cumsum([0] + [len(sub.acc_data) for _, sub in subs])
-    n_pred = np.cumsum([0] + [len(sub.pred) for _, sub in subs])
-
-    def cat(parts, dtype):
-        return np.concatenate(parts, dtype=dtype) if parts else np.zeros(0, dtype=dtype)
-
-    gs = [sub for _, sub in subs]
-    part_of = cat([sub.partition + n_part[i] for i, sub in enumerate(gs)], np.int32)
-    # A partition's tasks are its ids in submission order: one stable sort
-    # for the whole graph instead of shifting every partition's tuple.
-    members = np.argsort(part_of, kind="stable").tolist()
-    ptr = np.cumsum(np.r_[0, np.bincount(part_of, minlength=int(n_part[-1]))]).tolist()
-    partitions, labels, names = [], [], []
-    for i, (g, sub) in enumerate(subs):
-        p0 = int(n_part[i])
-        partitions += [Partition(p0 + q.id, q.obj, q.phase, q.label,
-                                 tuple(members[ptr[p0 + q.id]:ptr[p0 + q.id + 1]]), g)
-                       for q in sub.partitions]
-        labels += sub.task_labels
-        names += sub.data_names
-    return TaskGraph(
-        kinds=list(kinds),
-        kind_code=cat([np.array([kinds[k] for k in sub.kinds], dtype=np.int32)[sub.kind_code]
-                       for sub in gs], np.int32),
-        size=cat([sub.size for sub in gs], np.int64),
-        partition=part_of,
-        can_cpu=cat([sub.can_cpu for sub in gs], bool),
-        can_gpu=cat([sub.can_gpu for sub in gs], bool),
-        acc_ptr=cat([[0], *(sub.acc_ptr[1:] + n_acc[i] for i, sub in enumerate(gs))], np.int64),
-        acc_data=cat([sub.acc_data + n_data[i] for i, sub in enumerate(gs)], np.int64),
-        acc_mode=cat([sub.acc_mode for sub in gs], np.int8),
-        pred_ptr=cat([[0], *(sub.pred_ptr[1:] + n_pred[i] for i, sub in enumerate(gs))],
-                     np.int64),
-        pred=cat([sub.pred + n_task[i] for i, sub in enumerate(gs)], np.int64),
-        data_names=names,
-        data_nbytes=cat([sub.data_nbytes for sub in gs], np.int64),
-        data_initial=cat([sub.data_initial for sub in gs], bool),
-        data_scalar=cat([sub.data_scalar for sub in gs], bool),
-        data_fresh=cat([sub.data_fresh for sub in gs], bool),
-        task_labels=labels, partitions=partitions,
-        work=cat([sub.work for sub in gs], np.int64).reshape(-1, 3), meta=dict(meta))
-
-
-def synthetic_trace(n_objects: int, particles: int, pairs: list[tuple[int, int]],
-                    iterations: int, kinds=("fem",), rng: np.random.Generator | None = None,
-                    steps: int = 1):
-    """A trace-shaped workload (format-1 arrays, no physics run) for tests and
-    benchmarks: ``n_objects`` objects of about ``particles`` particles (5
-    elements per particle, as the paper's 3k-particle FEM blocks), the given
-    interacting pairs in every step, solver groups = connected components,
-    ``iterations`` CG iterations per group (jittered by +-20 % with ``rng``).
-    Kernel rows are omitted, so sizes come from the object table and work is
-    zero: cost models that need work must be given a real trace.
-    """
-    from types import SimpleNamespace
-
-    import networkx as nx
-
-    rng = rng or np.random.default_rng(0)
-    kind_codes = np.array([0 if kinds[i % len(kinds)] == "fem" else 1 for i in range(n_objects)])
-    parts = np.full(n_objects, particles, dtype=np.int64)
-    graph = nx.Graph()
-    graph.add_nodes_from(range(n_objects))
-    graph.add_edges_from(pairs)
-    comps = sorted(sorted(c) for c in nx.connected_components(graph))
-    a = {"object_kind": kind_codes.astype(np.int8), "object_particles": parts,
-         "object_elements": np.where(kind_codes == 0, 5 * parts, 0),
-         "object_springs": np.where(kind_codes == 1, 6 * parts, 0),
-         "object_surface_points": parts // 4}
-    gs, gi, ms, mo, ps, pa, pb = [], [], [], [], [], [], []
-    for s in range(steps):
-        for c in comps:
-            ms += [len(gs)] * len(c)
-            mo += c
-            gs.append(s)
-            gi.append(max(1, int(round(iterations * rng.uniform(0.8, 1.2)))))
-        for x, y in pairs:
-            ps.append(s), pa.append(min(x, y)), pb.append(max(x, y))
-    a.update(group_step=np.array(gs), group_iterations=np.array(gi),
-             member_group=np.array(ms), member_object=np.array(mo),
-             pair_step=np.array(ps, dtype=np.int64), pair_a=np.array(pa, dtype=np.int64),
-             pair_b=np.array(pb, dtype=np.int64), pair_contacts=np.full(len(ps), 50),
-             step_time_s=np.arange(steps) * 0.01)
-    for c in ("step", "kind", "object", "pair_a", "pair_b", "size", "flops", "bytes_read",
-              "bytes_written"):
-        a[f"kernel_{c}"] = np.zeros(0, dtype=np.int64)
-    meta = {"kernel_kinds": ["fem_rotations"], "steps": steps}
-    return SimpleNamespace(arrays=a, meta=meta, n_steps=steps, n_objects=n_objects)
