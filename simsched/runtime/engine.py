@@ -136,10 +136,11 @@ class _Iteration:
         self.wait = [0.0] * n_pus
         # Where and when each partition's tasks began: task times follow from
         # the plan's offsets at the end, so the hot loop stores two numbers.
-        self.part_pu = np.full(n, -1, dtype=np.int32)
-        self.part_t0 = np.full(n, np.nan)
+        self.part_pu = [-1] * n
+        self.part_t0 = [np.nan] * n
         self.kind = [pu.kind for pu in engine.pus]
         self.node = [pu.node for pu in engine.pus]
+        self.pol, self.log_add = engine.policy, engine.log.add
         self.objs = [p.obj for p in g.partitions]
         # can_run is asked for every ready partition of every victim a thief tries
         self.runnable = {k: (np.asarray(v) < np.inf).tolist() for k, v in plan.part_s.items()}
@@ -298,13 +299,15 @@ class _Iteration:
     def _signal(self, owner: int) -> None:
         """A partition became ready in ``owner``'s queue (or all are done)."""
         self.generation += 1
+        if not self.sleeping:
+            return
         for pu, any_change in list(self.sleeping.items()):
             if any_change or pu == owner or owner == POOL or self.done == len(self.status):
                 del self.sleeping[pu]
                 self.wake[pu].succeed()
 
     def _became_ready(self, p: int) -> None:
-        moved = self.e.policy.on_ready(p, self.env.now)
+        moved = self.pol.on_ready(p, self.env.now)
         if moved is not None and moved != self.owner[p]:
             if moved != POOL and not self._can_run(moved, p):
                 raise ScheduleError(f"policy {self.e.policy.name} moved partition "
@@ -329,25 +332,29 @@ class _Iteration:
                     self._became_ready(q)
 
     def _run(self, pu: int, p: int):
-        env, plan, pol = self.env, self.plan, self.e.policy
+        env, plan, pol = self.env, self.plan, self.pol
+        t_req = env.now  # nothing below advances the clock before the first yield
         self.status[p], self.owner[p] = _RUNNING, pu
-        self.e.log.add(env.now, self.it, pu, "start", p, "", self.objs[p])
-        pol.partition_started(pu, p, env.now)
+        self.log_add(t_req, self.it, pu, "start", p, "", self.objs[p])
+        pol.partition_started(pu, p, t_req)
         node, mask, slot = self.node[pu], self.mask, self.slot
-        t_req = env.now
         need = [(d, t) for d, t in plan.inputs[p] if not mask[slot[d]] >> node & 1]
-        if len(need) == 1:
-            yield from self._fetch(need[0][0], node, need[0][1], p, pu)
-        elif need:
-            yield self._fetch_all(need, node, p, pu)
-        self.wait[pu] += env.now - t_req
+        if need:
+            if len(need) == 1:
+                yield from self._fetch(need[0][0], node, need[0][1], p, pu)
+            else:
+                yield self._fetch_all(need, node, p, pu)
+            t0 = env.now
+            self.wait[pu] += t0 - t_req
+        else:
+            t0 = t_req
         bit, also = 1 << node, plan.write_mask
         for d in plan.outputs[p]:
             mask[slot[d]] = bit | also[d]  # a scalar is on the host too (readback)
-        kind = self.kind[pu]
-        ends, t0 = plan.ends[kind][p], env.now
+        ends = plan.ends[self.kind[pu]][p]
         last = len(ends) - 1
-        for k, bundle in plan.boundary[p]:
+        boundary = plan.boundary[p]
+        for k, bundle in boundary:
             if k != last:
                 ev = env.timeout(ends[k])
                 ev.callbacks.append(partial(self._produced, bundle))
@@ -358,8 +365,8 @@ class _Iteration:
         self.busy[pu] += duration
         self.status[p] = _DONE
         self.done += 1
-        if plan.boundary[p] and plan.boundary[p][-1][0] == last:
-            self._produced(plan.boundary[p][-1][1])
+        if boundary and boundary[-1][0] == last:
+            self._produced(boundary[-1][1])
         pol.partition_finished(pu, p, env.now, duration)
         if self.done == len(self.status):
             self._signal(POOL)
@@ -536,13 +543,14 @@ class _Iteration:
             by_channel[tr[5]] += tr[2]
             steal_bytes += tr[2] if tr[11] else 0
         plan, part = self.plan, self.graph.partition
-        task_pu = self.part_pu[part]
+        task_pu = np.array(self.part_pu, dtype=np.int32)[part]
         on_gpu = task_pu >= self.m.n_cpus
         offset = np.where(on_gpu, plan.offset["gpu"], plan.offset["cpu"])
-        start = self.part_t0[part] + offset
+        part_t0 = np.array(self.part_t0)
+        start = part_t0[part] + offset
         # The same sums the SimPy timeouts used, so a task starts exactly when
         # its predecessor in the partition ends.
-        end = self.part_t0[part] + np.where(on_gpu, plan.offset_end["gpu"], plan.offset_end["cpu"])
+        end = part_t0[part] + np.where(on_gpu, plan.offset_end["gpu"], plan.offset_end["cpu"])
         driver = np.bincount(task_pu[on_gpu] - self.m.n_cpus, weights=plan.launch_s[on_gpu],
                              minlength=self.m.n_gpus)
         return IterationResult(
