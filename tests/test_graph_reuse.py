@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_graph_fast import assert_same_graph, reference_graph
 
 from simsched.errors import ScheduleError
 from simsched.workload.graph import step_graph
 from simsched.workload.graph_cache import GraphCache
 from simsched.workload.synthetic import synthetic_trace
-from tests.test_graph_fast import assert_same_graph, reference_graph
 
 #: Every kind a step graph submits: kernel rows may carry any of them.
 KINDS = ["contact_forces", "contact_stiffness_product", "fem_rotations", "fem_internal_forces",

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_simulate import write_scenario, write_trace
 
 from simsched.costs import TaskCosts
 from simsched.errors import ConfigError
@@ -27,7 +28,6 @@ from simsched.runtime.engine import Engine
 from simsched.runtime.machine import Machine
 from simsched.scenario import load_scenario
 from simsched.workload.graph import step_graph
-from tests.test_simulate import write_scenario, write_trace
 
 #: A contact set that changes every step (pairs appear, merge groups, vanish),
 #: so the plain path and the shared path see different graph objects.
