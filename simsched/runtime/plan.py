@@ -13,6 +13,7 @@ import numpy as np
 from simsched.errors import ScheduleError
 from simsched.runtime.bounds import area_bound_s, critical_path_s
 from simsched.runtime.machine import HOST, Machine
+from simsched.runtime.plan_loops import bundles, last_producers, partition_io
 from simsched.runtime.tasks import TaskGraph
 
 
@@ -155,8 +156,8 @@ class PlanStructure:
 def plan_structure(graph: TaskGraph) -> PlanStructure:
     """The duration-independent part of ``graph``'s plan."""
     order, ptr = _partition_order(graph)
-    inputs, outputs, input_bytes = _partition_io(graph)
-    boundary, n_ext, waits, members = _wait_groups(graph, graph.partition)
+    inputs, outputs, input_bytes = _partition_io(graph, order, ptr)
+    boundary, n_ext, waits, members = _wait_groups(graph, order, ptr)
     return PlanStructure(graph, [list(p.tasks) for p in graph.partitions], order, ptr, inputs,
                          outputs, input_bytes, boundary, n_ext, waits, members,
                          [(1 << HOST) if s else 0 for s in graph.data_scalar.tolist()])
@@ -218,118 +219,60 @@ def _partition_sums(dur: np.ndarray, order: np.ndarray, ptr: np.ndarray):
     return ends, off, off_end
 
 
-def _partition_io(graph: TaskGraph):
+def _partition_io(graph: TaskGraph, order: np.ndarray, ptr: np.ndarray):
     """Data each partition reads before writing it (must be valid where it
     runs: its inputs, in order of first access, with the first reading task;
     host-resident scalars excepted, see GraphPlan) and data it writes
-    (invalidated elsewhere, in order of first write)."""
-    n_parts, n_data = graph.n_partitions, max(graph.n_data, 1)
-    m = len(graph.acc_data)
-    task = np.repeat(np.arange(graph.n_tasks, dtype=np.int64), np.diff(graph.acc_ptr))
-    part = graph.partition[task].astype(np.int64)
-    data, mode = graph.acc_data.astype(np.int64), graph.acc_mode.astype(np.int64)
-    k = np.arange(m, dtype=np.int64)
-
-    def first_per_pair(sel: np.ndarray) -> np.ndarray:
-        """Access indices of the first access (among sel) of each (partition, datum)."""
-        key = np.sort((part[sel] * n_data + data[sel]) * m + k[sel])
-        pair = key // m
-        first = key[np.r_[True, pair[1:] != pair[:-1]]] % m if len(key) else key
-        return np.sort(part[first] * m + first) % m if len(first) else first
-
-    ins = first_per_pair(np.ones(m, dtype=bool))
-    ins = ins[((mode[ins] & 1) != 0) & ~graph.data_scalar[data[ins]]]
-    outs = first_per_pair((mode & 2) != 0)
-    inputs = _split(part[ins], list(zip(data[ins].tolist(), task[ins].tolist(), strict=True)),
-                    n_parts)
-    outputs = _split(part[outs], data[outs].tolist(), n_parts)
-    nbytes = graph.data_nbytes[data[ins]]
-    input_bytes = np.zeros(n_parts, dtype=np.int64)
-    np.add.at(input_bytes, part[ins], nbytes)
-    return inputs, outputs, input_bytes
+    (invalidated elsewhere, in order of first write).  ``order``, ``ptr``:
+    :func:`_partition_order`."""
+    in_ptr, in_data, in_task, out_ptr, out_data, input_bytes = partition_io(
+        order, ptr, _int64(graph.acc_ptr), _int64(graph.acc_data), graph.acc_mode,
+        np.asarray(graph.data_scalar, dtype=bool), _int64(graph.data_nbytes))
+    inputs = _split(in_ptr, list(zip(in_data.tolist(), in_task.tolist(), strict=True)))
+    return inputs, _split(out_ptr, out_data.tolist()), input_bytes
 
 
-def _split(keys: np.ndarray, values: list, n: int) -> list[list]:
-    """values (sorted by keys in 0..n-1) as n lists."""
-    ptr = np.searchsorted(keys, np.arange(n + 1)).tolist()
-    return [values[ptr[i]:ptr[i + 1]] for i in range(n)]
+def _int64(a: np.ndarray) -> np.ndarray:
+    """``a`` as int64 (no copy when it already is): one compiled signature."""
+    return np.asarray(a, dtype=np.int64)
 
 
-#: Per-position multipliers of the consumer-set hash in :func:`_bundles`
-#: (fixed odd 64-bit constants: the hash must not vary between runs).
-_HASH_MUL = np.random.default_rng(20100901).integers(1, 2**62, size=4096, dtype=np.int64) | 1
+def _split(ptr: np.ndarray, values: list) -> list[list]:
+    """values as len(ptr) - 1 lists, list i being ``values[ptr[i]:ptr[i+1]]``."""
+    bounds = ptr.tolist()
+    return [values[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def _bundles(consumer: np.ndarray, heads: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bundle of each producer (segment ``heads[i]:heads[i+1]`` of ``consumer``)
-    numbered in order of first appearance, and each bundle's first producer.
-
-    Two producers share a bundle when their consumer sequences are equal.
-    The sequences are compared by a 64-bit position-weighted hash plus their
-    length, then checked element by element against their bundle's first
-    sequence; a hash collision (never seen) falls back to exact tuples.
-    """
-    n_seg = len(heads)
-    lengths = np.diff(np.r_[heads, len(consumer)])
-    seg = np.repeat(np.arange(n_seg), lengths)
-    within = np.arange(len(consumer)) - heads[seg]
-    mul = _HASH_MUL[within % len(_HASH_MUL)] + within // len(_HASH_MUL)
-    with np.errstate(over="ignore"):  # the sums wrap modulo 2**64
-        h = np.add.reduceat((consumer + 1) * mul, heads) * 1_000_003 + lengths
-    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
-    rank = np.empty(len(first), dtype=np.int64)
-    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    notify = rank[inverse.reshape(-1)]
-    firsts = np.sort(first)
-    rep = heads[firsts[notify]]  # start of each producer's bundle's first sequence
-    if np.array_equal(consumer, consumer[rep[seg] + within]):
-        return notify, firsts
-    cons, bounds = consumer.tolist(), np.r_[heads, len(consumer)].tolist()
-    seen: dict[tuple, int] = {}
-    exact = [seen.setdefault(tuple(cons[bounds[i]:bounds[i + 1]]), len(seen))
-             for i in range(n_seg)]
-    notify = np.asarray(exact, dtype=np.int64)
-    return notify, np.unique(notify, return_index=True)[1]
-
-
-def _wait_groups(graph: TaskGraph, part: np.ndarray):
+def _wait_groups(graph: TaskGraph, order: np.ndarray, ptr: np.ndarray):
     """Which producer tasks each partition waits on, bundled (see GraphPlan).
+    ``order``, ``ptr``: :func:`_partition_order`.
 
     Returns boundary, n_ext, group_waits, group_members.
     """
-    n_parts, n = graph.n_partitions, max(graph.n_tasks, 1)
-    succ = np.repeat(np.arange(graph.n_tasks, dtype=np.int64), np.diff(graph.pred_ptr))
-    pred = graph.pred.astype(np.int64)
-    py, px = part[succ].astype(np.int64), part[pred].astype(np.int64)
-    cross = py != px
-    # The last producer task of each (consumer, producer partition) pair.
-    key = np.sort((py[cross] * n_parts + px[cross]) * n + pred[cross])
-    pair = key // n
-    last = np.r_[pair[1:] != pair[:-1], True] if len(key) else np.zeros(0, bool)
-    consumer, producer = pair[last] // n_parts, key[last] % n
-    # Producers with the same consumers form one bundle.
-    by_producer = np.sort(producer * n_parts + consumer)
-    producer, consumer = by_producer // n_parts, by_producer % n_parts
+    n_parts, part = graph.n_partitions, graph.partition
+    # The last producer task of each (consumer, producer partition) pair, by producer.
+    producer, consumer = last_producers(order, ptr, part, _int64(graph.pred_ptr),
+                                        _int64(graph.pred))
     if not len(producer):
         return [[] for _ in range(n_parts)], [0] * n_parts, [], []
+    # Producers with the same consumers form one bundle.
     heads = np.flatnonzero(np.r_[True, producer[1:] != producer[:-1]])
-    notify, firsts = _bundles(consumer, heads)
+    notify, firsts = bundles(consumer, heads)
     waits = np.bincount(notify, minlength=len(firsts)).tolist()
     bounds = np.r_[heads, len(producer)]
     cons = consumer.tolist()
     members = [cons[i:j] for i, j in zip(bounds[firsts].tolist(), bounds[firsts + 1].tolist(),
                                          strict=True)]
-    lengths = np.diff(bounds)
-    in_first = np.repeat(np.isin(np.arange(len(heads)), firsts), lengths)
-    n_ext = np.bincount(consumer[in_first], minlength=n_parts).tolist()
-    pos = np.zeros(graph.n_tasks, dtype=np.int64)
-    order = np.argsort(part, kind="stable")
-    starts = np.searchsorted(part[order], part[order])
-    pos[order] = np.arange(graph.n_tasks) - starts
-    # (position in its partition, bundle) per producer, in order within each partition.
+    first = np.zeros(len(heads), dtype=bool)
+    first[firsts] = True
+    n_ext = np.bincount(consumer[np.repeat(first, np.diff(bounds))], minlength=n_parts).tolist()
+    # (position in its partition, bundle) per producer, in order within each
+    # partition: the producers ascend, and so do their positions in a partition.
     prods = producer[heads]
-    owner, at = part[prods].astype(np.int64), pos[prods]
-    by = np.lexsort((notify, at, owner))
-    boundary = _split(owner[by], list(zip(at[by].tolist(), notify[by].tolist(), strict=True)),
-                      n_parts)
-    return boundary, n_ext, waits, members
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    owner = part[prods]
+    by = np.argsort(owner, kind="stable")
+    at = rank[prods[by]] - ptr[owner[by]]
+    pairs = list(zip(at.tolist(), notify[by].tolist(), strict=True))
+    return _split(np.searchsorted(owner[by], np.arange(n_parts + 1)), pairs), n_ext, waits, members
