@@ -4,7 +4,7 @@ profile, over every step of the full-size falling-objects and
 heterogeneous-objects traces in the cache.
 
     .venv/bin/python benchmarks/bench_prepare.py [--steps N] [--every K]
-        [--reuse {on,off,both}] [--graph-only]
+        [--reuse {on,off,both}] [--graph-only] [--against OTHER]
 
 Prints graph / structure / plan milliseconds per step (mean and worst) and
 the totals; ``--every K`` lists every K-th step.  ``--reuse`` times the
@@ -12,13 +12,21 @@ graphs with the cache refilling known group structures (on, the default),
 building every changed group in full (off), or both one after the other in
 this process; ``--graph-only`` skips the plans.  The collector is settled
 after each graph, as ``trace_graphs`` does in a run (outside the timing).
-To compare two revisions, run this file in a checkout of each.
+To compare two revisions, run this file in a checkout of each, or, for the
+plan code alone, pass ``--against`` the root of the other checkout: its
+``simsched/runtime/plan.py`` (loaded beside this one, its imports resolving
+here) plans the same graphs right after this one, step by step, and the
+ratio of the two totals is printed (less exposed to the machine's load
+changing than two runs).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -35,27 +43,47 @@ SCENARIOS = ("scenarios/falling-objects.toml", "scenarios/heterogeneous-objects.
 
 
 def prepare_times(scenario: str, steps: int | None, reuse_structure: bool = True,
-                  plans: bool = True) -> np.ndarray:
-    """(n_steps, 3) wall seconds: graph, plan structure, plan (zero without ``plans``)."""
+                  plans: bool = True, other=None) -> np.ndarray:
+    """(n_steps, 5) wall seconds: graph, plan structure, plan (zero without
+    ``plans``), then structure and plan by the ``other`` plan module (zero
+    without one)."""
     run = resolve(RunConfig(scenario=scenario, machine=PROFILE, gpus=8))
     trace, _ = obtain_trace(run.scenario)
     machine, costs = Machine.from_profile(run.profile), TaskCosts(run.profile, run.cpu_model)
     cache = GraphCache(reuse_structure)
     n = trace.n_steps if steps is None else min(steps, trace.n_steps)
-    out = np.zeros((n, 3))
+    out = np.zeros((n, 5))
+    planners = [(plan_structure, build_plan)] if plans else []
+    if plans and other is not None:
+        planners.append((other.plan_structure, other.build_plan))
     with long_lived() as settle:
         for s in range(n):
             t0 = time.perf_counter()
             graph = step_graph(trace, s, cache)
             out[s, 0] = time.perf_counter() - t0
             settle()
-            if plans:
+            for i, (structure_of, plan_of) in enumerate(planners):
+                col = 1 + 2 * i
                 t1 = time.perf_counter()
-                st = plan_structure(graph)
+                st = structure_of(graph)
                 t2 = time.perf_counter()
-                build_plan(graph, machine, costs, st)
-                out[s, 1:] = t2 - t1, time.perf_counter() - t2
+                plan_of(graph, machine, costs, st)
+                out[s, col:col + 2] = t2 - t1, time.perf_counter() - t2
+                del st
+                settle()  # neither planner's garbage is collected in the other's time
     return out
+
+
+def load_plan(root: Path):
+    """The plan module of the checkout at ``root``, under a name of its own."""
+    path = root / "simsched" / "runtime" / "plan.py"
+    if not path.is_file():
+        sys.exit(f"no simsched/runtime/plan.py under {root}")
+    spec = importlib.util.spec_from_file_location("other_plan", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
 
 
 def main() -> None:
@@ -66,14 +94,23 @@ def main() -> None:
                     help="refill known group structures (on), build changed groups in full "
                     "(off), or time both")
     ap.add_argument("--graph-only", action="store_true", help="time the graphs only")
+    ap.add_argument("--against", type=Path, default=None, metavar="OTHER",
+                    help="also time the plan code of the checkout at OTHER on the same graphs")
     args = ap.parse_args()
     modes = {"on": [True], "off": [False], "both": [False, True]}[args.reuse]
+    other = None if args.against is None or args.graph_only else load_plan(args.against)
     for scenario in SCENARIOS:
         graph_s = {}
         for reuse in modes:
-            ms = prepare_times(scenario, args.steps, reuse, not args.graph_only) * 1e3
+            ms = prepare_times(scenario, args.steps, reuse, not args.graph_only, other) * 1e3
             graph_s[reuse] = ms[:, 0].sum() / 1e3
-            report(f"{scenario} (reuse {'on' if reuse else 'off'})", ms, args.every)
+            title = f"{scenario} (reuse {'on' if reuse else 'off'})"
+            report(title, ms[:, :3], args.every)
+            if other is not None:
+                report(f"{title}, plans by {args.against}", ms[:, [0, 3, 4]], args.every)
+                mine, theirs = ms[:, 1:3].sum(), ms[:, 3:5].sum()
+                print(f"  structure + plan: {mine / 1e3:.2f} s here, {theirs / 1e3:.2f} s "
+                      f"there ({theirs / mine:.2f}x)")
         if len(graph_s) == 2:
             print(f"  graphs: {graph_s[False]:.2f} s without reuse, {graph_s[True]:.2f} s with "
                   f"({graph_s[False] / graph_s[True]:.2f}x)")
