@@ -23,12 +23,11 @@ changing than two runs).
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from check_plan_revision import load_plan  # a sibling script in benchmarks/
 
 from simsched.costs import TaskCosts
 from simsched.experiments.simulate import RunConfig, obtain_trace, resolve
@@ -72,18 +71,6 @@ def prepare_times(scenario: str, steps: int | None, reuse_structure: bool = True
                 del st
                 settle()  # neither planner's garbage is collected in the other's time
     return out
-
-
-def load_plan(root: Path):
-    """The plan module of the checkout at ``root``, under a name of its own."""
-    path = root / "simsched" / "runtime" / "plan.py"
-    if not path.is_file():
-        sys.exit(f"no simsched/runtime/plan.py under {root}")
-    spec = importlib.util.spec_from_file_location("other_plan", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
 
 
 def main() -> None:
