@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -179,8 +180,7 @@ def test_a_finished_point_computed_from_an_edited_profile_runs_again(tiny, tmp_p
     from simsched.machine.profile import load_profile
 
     machine = tmp_path / "machine.toml"
-    text = load_profile(MACHINE).source
-    base = open(text).read()
+    base = Path(load_profile(MACHINE).source).read_text()
     machine.write_text(base)
     plan = plan_sweep(str(tiny), gpus=[1, 2], cpus=[0], policies=["work_stealing"],
                       machines=[str(machine)])
