@@ -177,3 +177,17 @@ def _jobs(plan, worst):
     from simsched.experiments.sweep import PointJob
 
     return [PointJob(p, r, "unused", "none", worst.get(p.key)) for p, r in plan]
+
+
+def test_step_partitions_counts_the_partitions_of_every_built_graph(changing, cache_dir):
+    """The sweep weighs its points by ``step_partitions``, read from the trace's
+    groups without building a graph: it must be each step's real count (one
+    per isolated object, 2K + 2 per member of a colliding group)."""
+    from simsched.workload.graph import step_partitions
+
+    trace, _ = obtain_trace(load_scenario(changing), cache_dir)
+    counts = step_partitions(trace)
+    assert counts.tolist() == [step_graph(trace, s).n_partitions for s in range(trace.n_steps)]
+    # 5 isolated objects; then objects 0-1 collide with 2 + 1 % 3 = 3 CG iterations
+    assert counts[0] == 5 and counts[1] == 2 * (2 * 3 + 2) + 3
+    assert step_partitions(trace, 2).tolist() == counts[:2].tolist()

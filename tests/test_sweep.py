@@ -140,14 +140,14 @@ def test_dask_local_cluster_runs_the_same_sweep(tiny, tmp_path, monkeypatch):
 
     plan = small_plan(tiny, policies=("work_stealing",))
     local = sweep(plan, tmp_path / "local", jobs=1, progress=False)
-    made, original = [], sweep_module.group_points
+    made, original = [], sweep_module.group_sweeps
 
-    def recording(jobs, workers):
-        groups = original(jobs, workers)
+    def recording(sweeps, workers):
+        groups = original(sweeps, workers)
         made.append((workers, [len(g.jobs) for g in groups]))
         return groups
 
-    monkeypatch.setattr(sweep_module, "group_points", recording)
+    monkeypatch.setattr(sweep_module, "group_sweeps", recording)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   protocol="tcp", host="127.0.0.1",
                                   dashboard_address=":0") as cluster:
@@ -217,3 +217,64 @@ def test_a_point_without_a_fingerprint_is_not_trusted(tiny, tmp_path):
     res = sweep(plan, out, jobs=1, progress=False)
     assert sorted(res.stale) == sorted(res.ran) == sorted(p["key"] for p in index["points"][:2])
     assert len(res.skipped) == len(plan) - 2
+
+
+def test_sweep_many_runs_several_sweeps_on_one_pool_as_each_alone(tiny, tmp_path):
+    """Two sweeps of one call, on two workers, give each folder what its own
+    sweep gives, and say when each one's last point landed."""
+    from simsched.experiments.sweep import SweepSpec, sweep_many
+
+    a_plan, b_plan = small_plan(tiny, ("work_stealing",)), small_plan(tiny, ("round_robin",))
+    alone = [sweep(p, tmp_path / f"alone{i}", jobs=1, progress=False)
+             for i, p in enumerate((a_plan, b_plan))]
+    both = sweep_many([SweepSpec(a_plan, tmp_path / "a"), SweepSpec(b_plan, tmp_path / "b")],
+                      jobs=2, progress=False)
+    for res, ref in zip(both, alone, strict=True):
+        assert sorted(res.ran) == sorted(ref.ran) and len(res.ran) == 4
+        assert res.finished_s is not None and res.finished_s > 0
+        for key in ref.ran:
+            assert np.array_equal(makespans(res.out, key), makespans(ref.out, key))
+            assert res.summaries[key] == ref.summaries[key]
+    again = sweep_many([SweepSpec(a_plan, tmp_path / "a"), SweepSpec(b_plan, tmp_path / "b")],
+                       jobs=2, progress=False)
+    assert [r.ran for r in again] == [[], []] and [r.finished_s for r in again] == [None, None]
+
+
+def test_sweep_many_checks_every_folder_before_running_any(tiny, tmp_path):
+    from simsched.experiments.sweep import SweepSpec, sweep_many
+
+    taken = tmp_path / "taken"
+    sweep(small_plan(tiny, ("round_robin",)), taken, jobs=1, progress=False)
+    other = plan_sweep(str(tiny), gpus=[1], cpus=[0], policies=["work_stealing"],
+                       machines=[MACHINE], seed=99)
+    with pytest.raises(ConfigError, match="a different sweep .*seed"):
+        sweep_many([SweepSpec(small_plan(tiny), tmp_path / "first"), SweepSpec(other, taken)],
+                   jobs=1, progress=False)
+    assert not (tmp_path / "first").exists()  # nothing ran, nothing was written
+    with pytest.raises(ConfigError, match="has no point"):
+        sweep_many([SweepSpec([], tmp_path / "empty")], progress=False)
+
+
+def test_group_sweeps_places_every_point_once_and_hands_out_the_largest_first(tiny):
+    from simsched.experiments.sweep import PointJob, group_sweeps
+
+    big = [PointJob(p, r, "big", "none") for p, r in small_plan(tiny)]
+    small = [PointJob(p, r, "small", "none") for p, r in small_plan(tiny, ("round_robin",))]
+    for workers in (1, 2, 3):
+        groups = group_sweeps([(big, 100.0), (small, 1.0)], workers)
+        placed = [(g.sweep, j.point.key) for g in groups for j in g.jobs]
+        assert sorted(placed) == sorted([(0, j.point.key) for j in big]
+                                        + [(1, j.point.key) for j in small])
+        assert all(j.trace_path == ("big", "small")[g.sweep] for g in groups for j in g.jobs)
+        assert [g.cost for g in groups] == sorted((g.cost for g in groups), reverse=True)
+        # one group per worker and sweep at most; the 100x heavier sweep's
+        # points are spread over every worker
+        per_sweep = [sum(g.sweep == s for g in groups) for s in (0, 1)]
+        assert per_sweep[0] == min(workers, len(big)) and 1 <= per_sweep[1] <= workers
+    # as many sweeps as workers, none above a worker's share: each stays
+    # whole, so no worker builds another's step graphs
+    twin = [PointJob(p, r, "twin", "none") for p, r in small_plan(tiny)]
+    even = group_sweeps([(big, 1.0), (twin, 1.0)], 2)
+    assert [(g.sweep, len(g.jobs)) for g in even] == [(0, len(big)), (1, len(twin))]
+    assert even[1].jobs[0].trace_path == "twin"
+    assert group_sweeps([([], 1.0)], 2) == []

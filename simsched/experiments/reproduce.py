@@ -9,8 +9,10 @@
    and swept on the remaining cores;
 3. *calibration* — the bundled CPU calibration (``models/calibration``), or
    the file the caller names;
-4. *sweeps* — one sweep per part (:func:`simsched.experiments.sweep.sweep`:
-   every core, each point written as it completes, a rerun resumes);
+4. *sweeps* — one sweep folder per part, all run together on every core
+   (:func:`simsched.experiments.sweep.sweep_many`: the parts' lockstep
+   groups go, largest first, to whichever worker is free; each point is
+   written as it completes, a rerun resumes);
 5. *results* — ``summary.json`` (:mod:`summary`), the figures
    (:mod:`figures`), one Gantt chart of the 8-GPU run's worst iteration
    (whose task records the Fig 3 sweep kept, so nothing is re-run), and the
@@ -43,7 +45,7 @@ from simsched.experiments import paper
 from simsched.experiments.paper import Part, Point
 from simsched.experiments.simulate import ResolvedRun, RunConfig, resolve
 from simsched.experiments.summary import PartData, build_summary, fig3_metrics, whatif_summary
-from simsched.experiments.sweep import SweepPoint, sweep
+from simsched.experiments.sweep import SweepPoint, SweepSpec, sweep, sweep_many
 from simsched.scenario import Scenario, load_scenario
 from simsched.workload.trace import cache_root, find_cached, trace_folder
 
@@ -323,17 +325,22 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
     data: dict[str, PartData] = {}
     wall["sweeps"] = 0.0
 
-    def run_sweep(pp: PlannedPart, workers: int) -> None:
+    def run_sweeps(pps: list[PlannedPart], workers: int) -> None:
+        # One pool for all of them: a worker done with one part's points
+        # takes the next part's instead of waiting for the slowest.
         t = time.perf_counter()
-        folder = out / "sweeps" / pp.part.name
         if progress:
-            print(f"sweep {pp.part.name}: {len(pp.runs)} runs of {pp.scenario.time.steps} steps",
+            print("sweep " + ", ".join(f"{pp.part.name} ({len(pp.runs)} runs of "
+                                       f"{pp.scenario.time.steps} steps)" for pp in pps),
                   flush=True)
-        sweep(list(pp.runs), folder, jobs=workers, cache=cache, progress=progress,
-              tasks_at_worst=_gantt_tasks(pp))
-        data[pp.part.name] = part_data(pp, folder, cache)
-        wall[f"sweep.{pp.part.name}"] = time.perf_counter() - t
-        wall["sweeps"] += wall[f"sweep.{pp.part.name}"]
+        specs = [SweepSpec(list(pp.runs), out / "sweeps" / pp.part.name,
+                           tasks_at_worst=_gantt_tasks(pp)) for pp in pps]
+        results = sweep_many(specs, jobs=workers, cache=cache, progress=progress)
+        for pp, res in zip(pps, results, strict=True):
+            data[pp.part.name] = part_data(pp, res.out, cache)
+            if res.finished_s is not None:  # when its last point landed
+                wall[f"sweep.{pp.part.name}"] = res.finished_s
+        wall["sweeps"] += time.perf_counter() - t
 
     t = time.perf_counter()
     root = cache_root(cache)
@@ -353,18 +360,14 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
             others = [pp for pp in planned if pp.scenario.name != heavy.name]
             physics = record_traces(others, jobs=jobs - 1, cache=cache, progress=progress)
             wall["traces.others"] = time.perf_counter() - t
-            for pp in others:
-                run_sweep(pp, jobs - 1)
+            run_sweeps(others, jobs - 1)
             physics[heavy.name] = pending.result()[1]
         wall["traces"] = time.perf_counter() - t - wall["sweeps"]
-        for pp in planned:
-            if pp.scenario.name == heavy.name:
-                run_sweep(pp, jobs)
+        run_sweeps([pp for pp in planned if pp.scenario.name == heavy.name], jobs)
     else:
         physics = record_traces(planned, jobs=jobs, cache=cache, progress=progress)
         wall["traces"] = time.perf_counter() - t
-        for pp in planned:
-            run_sweep(pp, jobs)
+        run_sweeps(planned, jobs)
     data = {pp.part.name: data[pp.part.name] for pp in planned}  # the paper's order
     t = time.perf_counter()
     config = _config(sizes, planned, jobs, physics)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -58,6 +59,7 @@ from simsched.experiments.simulate import (
 from simsched.policies import POLICIES
 from simsched.runtime.records import write_csv
 from simsched.scenario import load_scenario
+from simsched.workload.graph import step_partitions
 from simsched.workload.trace import Trace, load_trace, scenario_hash
 
 SWEEP_FORMAT = "simsched-sweep"
@@ -107,6 +109,10 @@ class GroupJob:
 
     jobs: tuple[PointJob, ...]
     trace_path: str
+    #: which sweep of :func:`sweep_many` the points belong to
+    sweep: int = 0
+    #: estimated cost (:func:`group_sweeps`), the order to hand groups out in
+    cost: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -127,6 +133,9 @@ class SweepResult:
     summaries: dict[str, dict[str, Any]]
     #: finished points found with another fingerprint, run again (a subset of ``ran``)
     stale: list[str] = field(default_factory=list)
+    #: seconds from the start of the run until its last point was written
+    #: (None: nothing ran)
+    finished_s: float | None = None
 
 
 # --------------------------------------------------------------------------- planning
@@ -238,50 +247,92 @@ def _output(job: PointJob, trace: Trace, result, tasks, wall=None) -> PointOutpu
     return PointOutput(job.point.key, files, sim.summary())
 
 
-#: Relative per-step cost of a lockstep group's parts, measured on the
-#: full-size Fig 3 trace (``benchmarks/bench_reproduce.py``: graph 82 ms, the
-#: plan structure 37 ms, a family's durations 33 ms, a run 41 ms on 1 PU to
-#: 84 ms on 8 PUs, which steal and copy more).
-GRAPH_COST, STRUCTURE_COST, PLAN_COST, RUN_COST, PU_COST = 1.0, 0.45, 0.4, 0.42, 0.075
+#: Relative cost of a lockstep group's parts per partition of a simulated
+#: step, measured on the full-size Fig 3 sweep (the ``wall_s`` of its points'
+#: ``run.json``; 1,653 partitions per step on average): the graph 26 ms per
+#: step, the plan structure 14 ms, a plan family's durations 6 ms, a run
+#: 35 ms plus 7 ms per PU (more PUs steal and copy more).  Other scenes cost
+#: less per partition (their graphs recur more); the weights only order and
+#: balance the groups.
+GRAPH_COST, STRUCTURE_COST, PLAN_COST, RUN_COST, PU_COST = 1.0, 0.55, 0.22, 1.36, 0.28
 
 
 def _run_cost(j: PointJob) -> float:
     return RUN_COST + PU_COST * (j.run.gpus + j.run.cpus)
 
 
-def group_points(jobs: list[PointJob], workers: int) -> list[GroupJob]:
-    """Split ``jobs`` into at most ``workers`` lockstep groups of about equal cost.
+def _group_cost(jobs: Sequence[PointJob], weight: float) -> float:
+    families = {plan_family(j.run) for j in jobs}
+    return weight * (GRAPH_COST + STRUCTURE_COST + PLAN_COST * len(families)
+                     + sum(map(_run_cost, jobs)))
 
-    A group pays each step's graph once and its plan once per plan family
-    (:func:`plan_family`), then every run; so the points go, largest first, to
-    the group where they end up cheapest (greedy LPT on the marginal cost of
-    each group: the graphs and plan structures once per group, the
-    durations once per family in it, every run).  A point that keeps the tasks of its
-    worst iteration against a reference point travels with that reference.
+
+def group_points(jobs: list[PointJob], workers: int) -> list[GroupJob]:
+    """Split one sweep's ``jobs`` into at most ``workers`` lockstep groups of
+    about equal cost (:func:`group_sweeps` for a single sweep)."""
+    return group_sweeps([(jobs, 1.0)], workers)
+
+
+def group_sweeps(sweeps: Sequence[tuple[Sequence[PointJob], float]],
+                 workers: int) -> list[GroupJob]:
+    """Lockstep groups for the points of several sweeps sharing ``workers``.
+
+    sweeps: each sweep's jobs and its weight, the partitions one of its runs
+    simulates (:func:`~simsched.workload.graph.step_partitions` summed over
+    its steps).  A group pays each step's graph and plan structure once and
+    its durations once per plan family (:func:`plan_family`), then every run;
+    so the points go, largest first, to the worker where they end up
+    cheapest (greedy LPT on the marginal cost: the graphs and structures of a
+    sweep once per worker that runs any of its points, the durations once per
+    family there, every run).  A worker's points of one sweep form one group;
+    a point that keeps the tasks of its worst iteration against a reference
+    point travels with that reference.
+
+    When there are at least as many sweeps as workers and none costs more
+    than a worker's share, each sweep stays one group instead (no step graph
+    built twice) and the groups are spread by the order they are handed out.
+
+    Returns the groups most expensive first, the order in which to hand them
+    to free workers: the costs are estimates, so a worker that finishes early
+    takes the next group instead of idling at a barrier.
     """
-    if not jobs:
+    bundles: list[tuple[int, float, list[PointJob]]] = []
+    for s, (jobs, weight) in enumerate(sweeps):
+        keys = {j.point.key for j in jobs}
+        linked: dict[str, list[PointJob]] = {}
+        for j in jobs:
+            head = j.tasks_at_worst_vs if j.tasks_at_worst_vs in keys else j.point.key
+            linked.setdefault(head, []).append(j)
+        bundles += [(s, weight, b) for b in linked.values()]
+    if not bundles:
         return []
-    keys = {j.point.key for j in jobs}
-    linked: dict[str, list[PointJob]] = {}
-    for j in jobs:
-        head = j.tasks_at_worst_vs if j.tasks_at_worst_vs in keys else j.point.key
-        linked.setdefault(head, []).append(j)
-    bundles = sorted(linked.values(), key=lambda b: (-sum(map(_run_cost, b)), b[0].point.key))
-    groups: list[list[PointJob]] = [[] for _ in range(min(workers, len(bundles)))]
-    loads = [0.0] * len(groups)
-    families: list[set] = [set() for _ in groups]
-    for b in bundles:
-        fam = {plan_family(j.run) for j in b}
-        cost = [((GRAPH_COST + STRUCTURE_COST) if not groups[w] else 0.0)
-                + PLAN_COST * len(fam - families[w]) + sum(map(_run_cost, b))
-                for w in range(len(groups))]
-        w = min(range(len(groups)), key=lambda i: (loads[i] + cost[i], i))
+    whole = [(s, tuple(jobs), _group_cost(jobs, weight))
+             for s, (jobs, weight) in enumerate(sweeps) if jobs]
+    if len(whole) >= workers and max(c for *_, c in whole) <= sum(c for *_, c in whole) / workers:
+        return [GroupJob(jobs, jobs[0].trace_path, s, cost)
+                for s, jobs, cost in sorted(whole, key=lambda w: -w[2])]
+    bundles.sort(key=lambda x: (-x[1] * sum(map(_run_cost, x[2])), x[0], x[2][0].point.key))
+    n = min(workers, len(bundles))
+    members: list[dict[int, list[PointJob]]] = [{} for _ in range(n)]
+    families: list[set] = [set() for _ in range(n)]
+    loads = [0.0] * n
+    for s, weight, b in bundles:
+        fam = {(s, plan_family(j.run)) for j in b}
+        cost = [weight * (((GRAPH_COST + STRUCTURE_COST) if s not in members[w] else 0.0)
+                          + PLAN_COST * len(fam - families[w]) + sum(map(_run_cost, b)))
+                for w in range(n)]
+        w = min(range(n), key=lambda i: (loads[i] + cost[i], i))
         loads[w] += cost[w]
-        groups[w] += b
+        members[w].setdefault(s, []).extend(b)
         families[w] |= fam
-    order = {j.point.key: i for i, j in enumerate(jobs)}  # points keep the sweep's order
-    return [GroupJob(tuple(sorted(g, key=lambda j: order[j.point.key])), jobs[0].trace_path)
-            for g in groups if g]
+    groups = []
+    for bin_ in members:
+        for s, jobs in bin_.items():
+            order = {j.point.key: i for i, j in enumerate(sweeps[s][0])}  # the sweep's order
+            ordered = tuple(sorted(jobs, key=lambda j: order[j.point.key]))
+            groups.append(GroupJob(ordered, ordered[0].trace_path, s,
+                                   _group_cost(ordered, sweeps[s][1])))
+    return sorted(groups, key=lambda g: -g.cost)
 
 
 _TRACES: dict[str, Trace] = {}
@@ -293,6 +344,65 @@ def _load_trace(path: str) -> Trace:
         _TRACES.clear()
         _TRACES[path] = load_trace(path)
     return _TRACES[path]
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """One sweep of several run on one set of workers (:func:`sweep_many`);
+    the fields are :func:`sweep`'s arguments of the same names."""
+
+    points: list[tuple[SweepPoint, ResolvedRun]]
+    out: str | Path
+    tasks: str = "none"
+    tasks_at_worst: dict[str, str] | None = None
+
+
+class _OpenSweep:
+    """A sweep folder opened for this run: its index, the points already
+    finished with the same fingerprint, and the ones left to run."""
+
+    def __init__(self, spec: SweepSpec, progress: bool) -> None:
+        if not spec.points:
+            raise ConfigError("sweep", str(spec.out), "has no point to run")
+        self.spec, self.points, self.out = spec, list(spec.points), Path(spec.out)
+        self.first = self.points[0][1]
+        self.index = _open_index(self.out, _identity(self.first), [p for p, _ in self.points])
+        self.prints = {p.key: point_fingerprint(r) for p, r in self.points}
+        status, prints = self.index["status"], self.index["fingerprint"]
+        before = {k for k, st in status.items()
+                  if st == "done" and (self.out / "points" / k / "run.json").is_file()}
+        self.stale = sorted(k for k in before
+                            if k in self.prints and prints.get(k) != self.prints[k])
+        self.done = before - set(self.stale)
+        self.todo = [(p, r) for p, r in self.points if p.key not in self.done]
+        if self.stale and progress:
+            print(f"sweep {self.out}: {len(self.stale)} finished point(s) were computed from "
+                  "other inputs (code, machine profile or calibration changed since); running "
+                  "them again", flush=True)
+        for k in self.stale:
+            status[k] = "pending"
+        self.ran: list[str] = []
+        self.summaries = {k: _read_summary(self.out / "points" / k) for k in self.done}
+        self.finished_s: float | None = None
+
+    def jobs(self, trace: Trace) -> list[PointJob]:
+        worst = self.spec.tasks_at_worst or {}
+        return [PointJob(p, r, str(trace.path), self.spec.tasks, worst.get(p.key))
+                for p, r in self.todo]
+
+    def finished(self, res: PointOutput, at_s: float) -> None:
+        write_files(self.out / "points" / res.key, res.files)
+        self.index["status"][res.key] = "done"
+        self.index["fingerprint"][res.key] = self.prints[res.key]
+        self.summaries[res.key] = res.summary
+        self.ran.append(res.key)
+        self.finished_s = at_s
+        _write_index(self.out, self.index, self.points, self.summaries)
+
+    def result(self) -> SweepResult:
+        _write_index(self.out, self.index, self.points, self.summaries)
+        return SweepResult(self.out, [p for p, _ in self.points], self.ran, sorted(self.done),
+                           self.summaries, self.stale, self.finished_s)
 
 
 def sweep(points: list[tuple[SweepPoint, ResolvedRun]], out: str | Path, *,
@@ -315,100 +425,102 @@ def sweep(points: list[tuple[SweepPoint, ResolvedRun]], out: str | Path, *,
     ``reference makespan / its makespan`` is lowest) instead of ``tasks``,
     when the reference runs in the same local sweep.
     """
+    (res,) = sweep_many([SweepSpec(points, out, tasks, tasks_at_worst)], jobs=jobs,
+                        executor=executor, address=address, client=client, cache=cache,
+                        progress=progress, on_point=on_point)
+    return res
+
+
+def sweep_many(specs: Sequence[SweepSpec], *, jobs: int | None = None, executor: str = "local",
+               address: str | None = None, client=None, cache: str | Path | None = None,
+               progress: bool = True,
+               on_point: Callable[[PointOutput], None] | None = None) -> list[SweepResult]:
+    """Run several sweeps (each its own folder, as :func:`sweep` writes it)
+    on one set of workers, so that no worker waits for the others at the end
+    of each sweep: every sweep's lockstep groups are made together
+    (:func:`group_sweeps`) and handed, most expensive first, to whichever
+    worker is free.  Every folder is opened and checked before anything
+    runs.  Returns one :class:`SweepResult` per spec, in order; a result's
+    ``finished_s`` is when its last point was written, in seconds from the
+    start.
+    """
     if executor not in EXECUTORS:
         raise ConfigError("--executor", None, f"must be one of {list(EXECUTORS)}, got "
                           f"{executor!r}")
     if jobs is not None and jobs < 1:
         raise ConfigError("--jobs", None, f"must be >= 1, got {jobs}")
-    out = Path(out)
-    first = points[0][1]
-    identity = _identity(first)
-    index = _open_index(out, identity, [p for p, _ in points])
-    prints = {p.key: point_fingerprint(r) for p, r in points}
-    finished_before = {k for k, st in index["status"].items()
-                       if st == "done" and (out / "points" / k / "run.json").is_file()}
-    stale = sorted(k for k in finished_before
-                   if k in prints and index["fingerprint"].get(k) != prints[k])
-    done = finished_before - set(stale)
-    todo = [(p, r) for p, r in points if p.key not in done]
-    if stale and progress:
-        print(f"sweep: {len(stale)} finished point(s) were computed from other inputs (code, "
-              "machine profile or calibration changed since); running them again", flush=True)
-    for k in stale:
-        index["status"][k] = "pending"
+    t0 = time.perf_counter()
+    opened = [_OpenSweep(spec, progress) for spec in specs]
+    todo = any(o.todo for o in opened)
     dask_client = _dask_client(address, client) if executor == "dask" and todo else None
-    trace, _ = obtain_trace(first.scenario, cache, progress=progress)
-    ran: list[str] = []
-    summaries = {k: _read_summary(out / "points" / k) for k in done}
-    bar = _bar(len(points), len(done), progress)
+    traces = [obtain_trace(o.first.scenario, cache, progress=progress)[0] for o in opened]
+    bar = _bar(sum(len(o.points) for o in opened), sum(len(o.done) for o in opened), progress)
 
-    def finished(res: PointOutput) -> None:
-        write_files(out / "points" / res.key, res.files)
-        index["status"][res.key] = "done"
-        index["fingerprint"][res.key] = prints[res.key]
-        summaries[res.key] = res.summary
-        ran.append(res.key)
-        _write_index(out, index, points, summaries)
+    def finished(s: int, res: PointOutput) -> None:
+        opened[s].finished(res, time.perf_counter() - t0)
         bar.update(1)
         if on_point is not None:
             on_point(res)
 
-    worst = tasks_at_worst or {}
-    job_list = [PointJob(p, r, str(trace.path), tasks, worst.get(p.key)) for p, r in todo]
+    sweeps = [(o.jobs(trace), float(step_partitions(trace, o.first.steps).sum()))
+              for o, trace in zip(opened, traces, strict=True)]
     try:
         if dask_client is not None:
-            _run_dask(dask_client, job_list, trace, finished)
+            _run_dask(dask_client, sweeps, traces, finished)
         else:
-            groups = group_points(job_list, jobs or os.cpu_count() or 1)
-            if len(groups) <= 1:
+            workers = jobs or os.cpu_count() or 1
+            groups = group_sweeps(sweeps, workers)
+            if workers == 1 or len(groups) <= 1:
                 for group in groups:
-                    for res in run_group(group, trace):
-                        finished(res)
+                    for res in run_group(group, traces[group.sweep]):
+                        finished(group.sweep, res)
             else:
-                _run_local(groups, finished)
+                _run_local(groups, workers, finished)
     finally:
         bar.close()
         if dask_client is not None and client is None:
             dask_client.close()
-    _write_index(out, index, points, summaries)
-    return SweepResult(out, [p for p, _ in points], ran, sorted(done), summaries, stale)
+    return [o.result() for o in opened]
 
 
-def _run_local(groups: list[GroupJob], finished) -> None:
+def _run_local(groups: list[GroupJob], workers: int, finished) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")  # no fork of a process holding SimPy/BLAS state
-    pool = ProcessPoolExecutor(max_workers=len(groups), mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(groups)), mp_context=ctx)
     try:
-        futures = [pool.submit(run_group, group) for group in groups]
+        # Submitted most expensive first: a free worker takes the next one.
+        futures = {pool.submit(run_group, group): group for group in groups}
         for fut in as_completed(futures):
             for res in fut.result():
-                finished(res)
+                finished(futures[fut].sweep, res)
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
 
 
-def _run_dask(client, jobs: list[PointJob], trace: Trace, finished) -> None:
+def _run_dask(client, sweeps: list[tuple[list[PointJob], float]], traces: list[Trace],
+              finished) -> None:
     from distributed import as_completed
 
-    # Ship the trace once to every worker instead of with each job: a remote
+    # Ship each trace once to every worker instead of with each job: a remote
     # worker need not see this machine's cache.
-    shared = client.scatter(trace, broadcast=True)
+    shared = [client.scatter(trace, broadcast=True) for trace in traces]
     # Lockstep groups, one per worker thread of the cluster, as locally: a
     # group builds each step's graph once for all its points.
     threads = sum(client.nthreads().values()) or 1
-    groups = group_points(jobs, threads)
-    futures = [client.submit(run_group, group, shared, pure=False,
-                             key=f"group-{group.jobs[0].point.key}") for group in groups]
+    groups = group_sweeps(sweeps, threads)
+    futures = {client.submit(run_group, group, shared[group.sweep], pure=False,
+                             key=f"group-{group.sweep}-{group.jobs[0].point.key}"): group
+               for group in groups}
     try:
-        for fut in as_completed(futures):
+        for fut in as_completed(list(futures)):
             for res in fut.result():
-                finished(res)
+                finished(futures[fut].sweep, res)
     except BaseException:
-        client.cancel(futures)
+        client.cancel(list(futures))
         raise
 
 

@@ -75,6 +75,20 @@ def step_graph(trace, step: int, cache: GraphCache | None = None) -> TaskGraph:
     return _StepBuilder(trace, step).build(cache)
 
 
+def step_partitions(trace, steps: int | None = None) -> np.ndarray:
+    """Each step's partition count, from the trace's groups alone (no graph
+    built): 1 for an isolated object, 2K + 2 per member of a group of n > 1
+    with K CG iterations (see the module docstring).  The engine's work per
+    step grows with it, which is what a sweep weighs its points by."""
+    a = trace.arrays
+    n = trace.n_steps if steps is None else steps
+    members = np.bincount(a["member_group"], minlength=a["group_step"].size)
+    per_group = np.where(members > 1, members * (2 * a["group_iterations"] + 2), 1)
+    keep = a["group_step"] < n
+    return np.bincount(a["group_step"][keep], weights=per_group[keep],
+                       minlength=n).astype(np.int64)
+
+
 def step_graphs(trace, steps=None) -> Iterator[TaskGraph]:
     """One graph per step (all steps by default), built lazily, sharing one
     :class:`GraphCache`."""
