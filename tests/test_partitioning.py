@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_simulate_group import changing  # noqa: F401  (the fixture: a changing contact set)
 
 from simsched.errors import ScheduleError
 from simsched.policies.partitioning import (
@@ -184,3 +185,48 @@ def test_host_resident_scalars_are_no_communication():
     dag = partition_dag(graph)
     assert dag[(2, 3)] == 0.0  # object 2's partial reaches object 0 for free
     assert dag[(1, 4)] == 0.0
+
+
+def test_object_graph_matches_its_definition_on_every_step_and_is_shared(changing):  # noqa: F811
+    """Against a set-and-dict restatement on real step graphs: an edge per
+    pair of objects that access a common non-scalar datum, weighted by those
+    data's bytes, in the order the pairs first share a datum; the part that
+    depends on the graph alone is computed once per graph object."""
+    from simsched.experiments.simulate import obtain_trace
+    from simsched.policies.partitioning import object_graph, object_links
+    from simsched.scenario import load_scenario
+    from simsched.workload.graph import step_graph
+
+    trace, _ = obtain_trace(load_scenario(changing))
+    rng = np.random.default_rng(3)
+    with_edges = 0
+    for s in range(trace.n_steps):
+        graph = step_graph(trace, s)
+        objs_of: dict[int, set] = {}
+        for t in range(graph.n_tasks):
+            obj = graph.partitions[graph.partition[t]].obj
+            for d in graph.acc_data[graph.acc_ptr[t]:graph.acc_ptr[t + 1]].tolist():
+                if not graph.data_scalar[d]:
+                    objs_of.setdefault(d, set()).add(obj)
+        keys = sorted({p.obj for p in graph.partitions})
+        expected: dict[tuple[int, int], float] = {}
+        for d in sorted(objs_of):
+            objs = sorted(keys.index(o) for o in objs_of[d])
+            for i, a in enumerate(objs):
+                for b in objs[i + 1:]:
+                    expected[(a, b)] = expected.get((a, b), 0.0) + float(graph.data_nbytes[d])
+        seconds = rng.random(graph.n_partitions)
+        g = object_graph(graph, seconds)
+        assert g.keys == tuple(keys)
+        assert [tuple(e) for e in g.edges.tolist()] == list(expected)
+        assert g.edge_bytes.tolist() == list(expected.values())
+        weights = [sum(seconds[p] for p in range(graph.n_partitions)
+                       if graph.partitions[p].obj == k) for k in keys]
+        assert np.allclose(g.weights_s, weights, rtol=1e-12, atol=0)
+        with_edges += bool(expected)
+        # a second run's durations: same links object, its own weights
+        links = object_links(graph)
+        again = object_graph(graph, 2 * seconds)
+        assert object_links(graph) is links and np.array_equal(again.edges, g.edges)
+        assert np.allclose(again.weights_s, 2 * g.weights_s, rtol=1e-12, atol=0)
+    assert with_edges >= 3  # the contact set changes: several steps have edges

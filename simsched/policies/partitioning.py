@@ -116,30 +116,65 @@ def object_graph(graph, part_seconds: np.ndarray) -> PartitionGraph:
         raise ScheduleError(
             f"object graph: {len(seconds)} partition times for {graph.n_partitions} partitions"
         )
+    links = object_links(graph)
+    weights = np.bincount(links.vertex, weights=seconds, minlength=len(links.keys))
+    return PartitionGraph(links.keys, weights, links.edges, links.edge_bytes)
+
+
+@dataclass(frozen=True)
+class ObjectLinks:
+    """What :func:`object_graph` takes from the task graph alone: the objects
+    (``keys``), each partition's vertex (``vertex``) and the shared bytes of
+    every pair of objects (``edges`` in the order pairs first share a datum,
+    ``edge_bytes``)."""
+
+    keys: tuple[int, ...]
+    vertex: np.ndarray
+    edges: np.ndarray
+    edge_bytes: np.ndarray
+
+
+def object_links(graph) -> ObjectLinks:
+    """The graph's :class:`ObjectLinks`, computed once per graph: a built
+    task graph does not change, and every run of a lockstep group
+    repartitions on the same graph objects, each with its own durations."""
+    links = graph.__dict__.get("_object_links")
+    if links is None:
+        links = graph.__dict__["_object_links"] = _object_links(graph)
+    return links
+
+
+def _object_links(graph) -> ObjectLinks:
     part_obj = np.array([p.obj for p in graph.partitions], np.int64)
-    objects, obj_index = np.unique(part_obj, return_inverse=True)
-    weights = np.bincount(obj_index, weights=seconds, minlength=len(objects))
-    task_obj = obj_index[graph.partition]
-    # (data, object) incidences, each once; then every pair of objects per datum.
+    objects, vertex = np.unique(part_obj, return_inverse=True)
+    n_obj = len(objects)
+    task_obj = vertex[graph.partition]
+    # (data, object) incidences, each once, in (data, object) order: one
+    # packed key per access; then every pair of objects per datum.
     acc_task = np.repeat(np.arange(graph.n_tasks), np.diff(graph.acc_ptr))
     moved = ~np.asarray(graph.data_scalar, bool)[graph.acc_data]
-    inc = np.unique(np.stack([graph.acc_data[moved], task_obj[acc_task[moved]]], axis=1),
-                    axis=0)
+    packed = np.unique(np.asarray(graph.acc_data[moved], np.int64) * max(n_obj, 1)
+                       + task_obj[acc_task[moved]])
+    inc_data, inc_obj = np.divmod(packed, max(n_obj, 1))
     pairs: dict[tuple[int, int], float] = {}
-    starts = np.flatnonzero(np.r_[True, inc[1:, 0] != inc[:-1, 0]]) if len(inc) else []
-    bounds = np.r_[starts, len(inc)] if len(inc) else []
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        if b - a < 2:
-            continue
-        d, objs = int(inc[a, 0]), inc[a:b, 1]
-        nbytes = float(graph.data_nbytes[d])
-        for i in range(len(objs)):
-            for j in range(i + 1, len(objs)):
-                key = (int(objs[i]), int(objs[j]))
-                pairs[key] = pairs.get(key, 0.0) + nbytes
+    if len(packed):
+        starts = np.flatnonzero(np.r_[True, inc_data[1:] != inc_data[:-1]])
+        ends = np.r_[starts[1:], len(packed)]
+        shared = ends - starts >= 2
+        nbytes = graph.data_nbytes
+        objs_all = inc_obj.tolist()
+        for a, b, d in zip(starts[shared].tolist(), ends[shared].tolist(),
+                           inc_data[starts[shared]].tolist(), strict=True):
+            objs, nb = objs_all[a:b], float(nbytes[d])
+            for i in range(len(objs)):
+                for j in range(i + 1, len(objs)):
+                    key = (objs[i], objs[j])
+                    pairs[key] = pairs.get(key, 0.0) + nb
     edges = np.array(list(pairs), np.int64).reshape(-1, 2)
-    keys = tuple(int(o) for o in objects)
-    return PartitionGraph(keys, weights, edges, np.array(list(pairs.values()), np.float64))
+    edge_bytes = np.array(list(pairs.values()), np.float64)
+    for a in (vertex, edges, edge_bytes):
+        a.setflags(write=False)  # shared by every run's partition graph
+    return ObjectLinks(tuple(int(o) for o in objects), vertex, edges, edge_bytes)
 
 
 def _scaled_ints(values: np.ndarray) -> list[int]:
