@@ -191,3 +191,20 @@ def test_step_partitions_counts_the_partitions_of_every_built_graph(changing, ca
     # 5 isolated objects; then objects 0-1 collide with 2 + 1 % 3 = 3 CG iterations
     assert counts[0] == 5 and counts[1] == 2 * (2 * 3 + 2) + 3
     assert step_partitions(trace, 2).tolist() == counts[:2].tolist()
+
+
+def test_a_sweeps_workload_is_read_from_the_trace_without_building_graphs(tmp_path, cache_dir):
+    from simsched.experiments.simulate import distinct_steps, trace_graphs
+    from simsched.experiments.sweep import workload
+
+    path = write_scenario(tmp_path, steps=6, objects=4)
+    write_trace(load_scenario(path), cache_dir, iterations=lambda s: 3)  # 0-1 touch at 1, 2
+    trace, _ = obtain_trace(load_scenario(path), cache_dir)
+    graphs = trace_graphs(trace)
+    firsts = [s for s, g in enumerate(graphs) if all(g is not h for h in graphs[:s])]
+    assert distinct_steps(trace) == firsts == [0, 1]  # steps 2-5 repeat 1 or 0
+    w = workload(trace, trace.n_steps)
+    assert w.partition_steps == sum(g.n_partitions for g in graphs)
+    tasks = sum(graphs[s].n_tasks for s in firsts)
+    assert 0.9 * tasks <= w.graph_tasks <= 1.1 * tasks
+    assert workload(trace, 2).partition_steps == graphs[0].n_partitions + graphs[1].n_partitions

@@ -256,12 +256,12 @@ def test_sweep_many_checks_every_folder_before_running_any(tiny, tmp_path):
 
 
 def test_group_sweeps_places_every_point_once_and_hands_out_the_largest_first(tiny):
-    from simsched.experiments.sweep import PointJob, group_sweeps
+    from simsched.experiments.sweep import PointJob, Workload, group_sweeps
 
     big = [PointJob(p, r, "big", "none") for p, r in small_plan(tiny)]
     small = [PointJob(p, r, "small", "none") for p, r in small_plan(tiny, ("round_robin",))]
     for workers in (1, 2, 3):
-        groups = group_sweeps([(big, 100.0), (small, 1.0)], workers)
+        groups = group_sweeps([(big, Workload(1e6, 1e5)), (small, Workload(1e4, 1e3))], workers)
         placed = [(g.sweep, j.point.key) for g in groups for j in g.jobs]
         assert sorted(placed) == sorted([(0, j.point.key) for j in big]
                                         + [(1, j.point.key) for j in small])
@@ -274,7 +274,7 @@ def test_group_sweeps_places_every_point_once_and_hands_out_the_largest_first(ti
     # as many sweeps as workers, none above a worker's share: each stays
     # whole, so no worker builds another's step graphs
     twin = [PointJob(p, r, "twin", "none") for p, r in small_plan(tiny)]
-    even = group_sweeps([(big, 1.0), (twin, 1.0)], 2)
+    even = group_sweeps([(big, Workload(1e4, 1e3)), (twin, Workload(1e4, 1e3))], 2)
     assert [(g.sweep, len(g.jobs)) for g in even] == [(0, len(big)), (1, len(twin))]
     assert even[1].jobs[0].trace_path == "twin"
-    assert group_sweeps([([], 1.0)], 2) == []
+    assert group_sweeps([([], Workload(1.0, 1.0))], 2) == []

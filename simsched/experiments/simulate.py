@@ -295,6 +295,16 @@ def trace_graphs(trace: Trace, steps: int | None = None) -> list:
     return graphs
 
 
+def distinct_steps(trace: Trace, steps: int | None = None) -> list[int]:
+    """The steps among the first ``steps`` (all by default) whose graph
+    :func:`trace_graphs` builds: the first of each set of identical steps."""
+    n = trace.n_steps if steps is None else steps
+    first: dict[bytes, int] = {}
+    for s, digest in enumerate(_step_digests(trace, n)):
+        first.setdefault(digest, s)
+    return list(first.values())
+
+
 def _step_digests(trace: Trace, n: int) -> list[bytes]:
     """A digest of everything step_graph reads for each step."""
     a = trace.arrays

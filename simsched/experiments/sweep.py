@@ -50,6 +50,7 @@ from simsched.experiments.simulate import (
     ResolvedRun,
     RunConfig,
     Simulation,
+    distinct_steps,
     execute,
     execute_group,
     obtain_trace,
@@ -247,84 +248,121 @@ def _output(job: PointJob, trace: Trace, result, tasks, wall=None) -> PointOutpu
     return PointOutput(job.point.key, files, sim.summary())
 
 
-#: Relative cost of a lockstep group's parts per partition of a simulated
-#: step, measured on the full-size Fig 3 sweep (the ``wall_s`` of its points'
-#: ``run.json``; 1,653 partitions per step on average): the graph 26 ms per
-#: step, the plan structure 14 ms, a plan family's durations 6 ms, a run
-#: 35 ms plus 7 ms per PU (more PUs steal and copy more).  Other scenes cost
-#: less per partition (their graphs recur more); the weights only order and
-#: balance the groups.
-GRAPH_COST, STRUCTURE_COST, PLAN_COST, RUN_COST, PU_COST = 1.0, 0.55, 0.22, 1.36, 0.28
+#: Seconds a lockstep group spends, measured on the full-size Fig 3 sweep
+#: (the ``wall_s`` of its points' ``run.json``): per task of each distinct
+#: step graph, building it (2.0 us), its plan structure (1.65 us) and one plan
+#: family's durations (0.73 us); per partition of each simulated step, a run
+#: (12.5 us plus 4.1 us per PU: more PUs steal and copy more); per point,
+#: writing its results (0.1 s).  Estimates: they only order and balance the
+#: groups.
+GRAPH_S, STRUCTURE_S, PLAN_S = 2.0e-6, 1.65e-6, 0.73e-6
+RUN_S, PU_S, POINT_S = 12.5e-6, 4.1e-6, 0.1
 
 
-def _run_cost(j: PointJob) -> float:
-    return RUN_COST + PU_COST * (j.run.gpus + j.run.cpus)
+@dataclass(frozen=True)
+class Workload:
+    """How much a sweep's points simulate, read from its trace.
+
+    graph_tasks: kernel calls of its distinct steps, about one task each
+    (each distinct step graph is built and planned once per group);
+    partition_steps: partitions each run simulates.
+    """
+
+    graph_tasks: float
+    partition_steps: float
 
 
-def _group_cost(jobs: Sequence[PointJob], weight: float) -> float:
+def workload(trace: Trace, steps: int) -> Workload:
+    """The :class:`Workload` of ``steps`` steps of ``trace`` (no graph built)."""
+    a = trace.arrays
+    calls = np.bincount(a["kernel_step"], weights=a["kernel_calls"], minlength=trace.n_steps)
+    return Workload(float(calls[distinct_steps(trace, steps)].sum()),
+                    float(step_partitions(trace, steps).sum()))
+
+
+def _run_cost(j: PointJob, w: Workload) -> float:
+    return w.partition_steps * (RUN_S + PU_S * (j.run.gpus + j.run.cpus)) + POINT_S
+
+
+def _group_cost(jobs: Sequence[PointJob], w: Workload) -> float:
     families = {plan_family(j.run) for j in jobs}
-    return weight * (GRAPH_COST + STRUCTURE_COST + PLAN_COST * len(families)
-                     + sum(map(_run_cost, jobs)))
+    return (w.graph_tasks * (GRAPH_S + STRUCTURE_S + PLAN_S * len(families))
+            + sum(_run_cost(j, w) for j in jobs))
 
 
 def group_points(jobs: list[PointJob], workers: int) -> list[GroupJob]:
     """Split one sweep's ``jobs`` into at most ``workers`` lockstep groups of
-    about equal cost (:func:`group_sweeps` for a single sweep)."""
-    return group_sweeps([(jobs, 1.0)], workers)
+    about equal cost (:func:`group_sweeps` for a single sweep of the Fig 3
+    sweep's workload per step)."""
+    return group_sweeps([(jobs, Workload(7500.0, 1650.0))], workers)
 
 
-def group_sweeps(sweeps: Sequence[tuple[Sequence[PointJob], float]],
+def group_sweeps(sweeps: Sequence[tuple[Sequence[PointJob], Workload]],
                  workers: int) -> list[GroupJob]:
     """Lockstep groups for the points of several sweeps sharing ``workers``.
 
-    sweeps: each sweep's jobs and its weight, the partitions one of its runs
-    simulates (:func:`~simsched.workload.graph.step_partitions` summed over
-    its steps).  A group pays each step's graph and plan structure once and
-    its durations once per plan family (:func:`plan_family`), then every run;
-    so the points go, largest first, to the worker where they end up
-    cheapest (greedy LPT on the marginal cost: the graphs and structures of a
-    sweep once per worker that runs any of its points, the durations once per
-    family there, every run).  A worker's points of one sweep form one group;
-    a point that keeps the tasks of its worst iteration against a reference
-    point travels with that reference.
+    sweeps: each sweep's jobs and its :class:`Workload`.  A group pays each
+    distinct step graph and its plan structure once, its durations once per
+    plan family (:func:`plan_family`), then every run; so the points go,
+    largest first, to the worker where they end up cheapest (greedy LPT on
+    the marginal cost: the graphs and structures of a sweep once per worker
+    that runs any of its points, the durations once per family there, every
+    run).  A worker's points of one sweep form one group; a point that keeps
+    the tasks of its worst iteration against a reference point travels with
+    that reference.
 
-    When there are at least as many sweeps as workers and none costs more
-    than a worker's share, each sweep stays one group instead (no step graph
-    built twice) and the groups are spread by the order they are handed out.
+    Three groupings are weighed: that greedy placement with the bundles in
+    order of size, the same with the bundles of the costliest sweep first,
+    and each sweep as one group (no step graph built twice); the one whose
+    groups, handed out most expensive first, end soonest is kept (the one
+    with fewer groups on a tie).
 
     Returns the groups most expensive first, the order in which to hand them
     to free workers: the costs are estimates, so a worker that finishes early
     takes the next group instead of idling at a barrier.
     """
-    bundles: list[tuple[int, float, list[PointJob]]] = []
-    for s, (jobs, weight) in enumerate(sweeps):
+    bundles: list[tuple[int, Workload, list[PointJob]]] = []
+    for s, (jobs, w) in enumerate(sweeps):
         keys = {j.point.key for j in jobs}
         linked: dict[str, list[PointJob]] = {}
         for j in jobs:
             head = j.tasks_at_worst_vs if j.tasks_at_worst_vs in keys else j.point.key
             linked.setdefault(head, []).append(j)
-        bundles += [(s, weight, b) for b in linked.values()]
+        bundles += [(s, w, b) for b in linked.values()]
     if not bundles:
         return []
-    whole = [(s, tuple(jobs), _group_cost(jobs, weight))
-             for s, (jobs, weight) in enumerate(sweeps) if jobs]
-    if len(whole) >= workers and max(c for *_, c in whole) <= sum(c for *_, c in whole) / workers:
-        return [GroupJob(jobs, jobs[0].trace_path, s, cost)
-                for s, jobs, cost in sorted(whole, key=lambda w: -w[2])]
-    bundles.sort(key=lambda x: (-x[1] * sum(map(_run_cost, x[2])), x[0], x[2][0].point.key))
+    totals = [_group_cost(jobs, w) if jobs else 0.0 for jobs, w in sweeps]
+
+    def by_bundle(x):
+        return -sum(_run_cost(j, x[1]) for j in x[2]), x[0], x[2][0].point.key
+
+    def by_sweep(x):
+        return -totals[x[0]], x[0], by_bundle(x)
+
+    candidates = [[GroupJob(tuple(jobs), jobs[0].trace_path, s, totals[s])
+                   for s, (jobs, _) in enumerate(sweeps) if jobs]]
+    candidates += [_lpt(sorted(bundles, key=order), sweeps, workers)
+                   for order in (by_bundle, by_sweep)]
+    best = min(candidates, key=lambda gs: (_dispatch_s(gs, workers), len(gs)))
+    return sorted(best, key=lambda g: -g.cost)
+
+
+def _lpt(bundles, sweeps, workers: int) -> list[GroupJob]:
+    """Bundles, in the given order, each to the worker where it ends up
+    cheapest; a worker's points of one sweep are one group."""
     n = min(workers, len(bundles))
     members: list[dict[int, list[PointJob]]] = [{} for _ in range(n)]
     families: list[set] = [set() for _ in range(n)]
     loads = [0.0] * n
-    for s, weight, b in bundles:
+    for s, w, b in bundles:
         fam = {(s, plan_family(j.run)) for j in b}
-        cost = [weight * (((GRAPH_COST + STRUCTURE_COST) if s not in members[w] else 0.0)
-                          + PLAN_COST * len(fam - families[w]) + sum(map(_run_cost, b)))
-                for w in range(n)]
-        w = min(range(n), key=lambda i: (loads[i] + cost[i], i))
-        loads[w] += cost[w]
-        members[w].setdefault(s, []).extend(b)
-        families[w] |= fam
+        cost = [w.graph_tasks * (((GRAPH_S + STRUCTURE_S) if s not in members[i] else 0.0)
+                                 + PLAN_S * len(fam - families[i]))
+                + sum(_run_cost(j, w) for j in b) for i in range(n)]
+        i = min(range(n), key=lambda k: (loads[k] + cost[k], k))
+        loads[i] += cost[i]
+        members[i].setdefault(s, []).extend(b)
+        families[i] |= fam
     groups = []
     for bin_ in members:
         for s, jobs in bin_.items():
@@ -332,7 +370,17 @@ def group_sweeps(sweeps: Sequence[tuple[Sequence[PointJob], float]],
             ordered = tuple(sorted(jobs, key=lambda j: order[j.point.key]))
             groups.append(GroupJob(ordered, ordered[0].trace_path, s,
                                    _group_cost(ordered, sweeps[s][1])))
-    return sorted(groups, key=lambda g: -g.cost)
+    return groups
+
+
+def _dispatch_s(groups: Sequence[GroupJob], workers: int) -> float:
+    """Estimated seconds until the last group ends when the groups, most
+    expensive first, go to whichever worker is free."""
+    free = [0.0] * max(1, workers)
+    for g in sorted(groups, key=lambda g: -g.cost):
+        i = free.index(min(free))
+        free[i] += g.cost
+    return max(free)
 
 
 _TRACES: dict[str, Trace] = {}
@@ -462,7 +510,7 @@ def sweep_many(specs: Sequence[SweepSpec], *, jobs: int | None = None, executor:
         if on_point is not None:
             on_point(res)
 
-    sweeps = [(o.jobs(trace), float(step_partitions(trace, o.first.steps).sum()))
+    sweeps = [(o.jobs(trace), workload(trace, o.first.steps))
               for o, trace in zip(opened, traces, strict=True)]
     try:
         if dask_client is not None:
@@ -501,7 +549,7 @@ def _run_local(groups: list[GroupJob], workers: int, finished) -> None:
     pool.shutdown()
 
 
-def _run_dask(client, sweeps: list[tuple[list[PointJob], float]], traces: list[Trace],
+def _run_dask(client, sweeps: list[tuple[list[PointJob], Workload]], traces: list[Trace],
               finished) -> None:
     from distributed import as_completed
 
