@@ -278,3 +278,33 @@ def test_group_sweeps_places_every_point_once_and_hands_out_the_largest_first(ti
     assert [(g.sweep, len(g.jobs)) for g in even] == [(0, len(big)), (1, len(twin))]
     assert even[1].jobs[0].trace_path == "twin"
     assert group_sweeps([([], Workload(1.0, 1.0))], 2) == []
+
+
+def test_sweep_many_on_a_dask_cluster_ships_each_trace_and_routes_each_point(tmp_path,
+                                                                             cache_dir):
+    """Two sweeps of two scenes (two traces) on one LocalCluster: each
+    point lands in its own sweep's folder with the result of a local run."""
+    distributed = pytest.importorskip("distributed")
+    from simsched.experiments.sweep import SweepSpec, sweep_many
+
+    plans = []
+    for i, objects in enumerate((3, 4)):
+        (tmp_path / f"scene{i}").mkdir()
+        path = write_scenario(tmp_path / f"scene{i}", steps=3, objects=objects)
+        write_trace(load_scenario(path), cache_dir)
+        plans.append(plan_sweep(str(path), gpus=[1, 2], cpus=[0], policies=["work_stealing"],
+                                machines=[MACHINE]))
+    local = [sweep(p, tmp_path / f"local{i}", jobs=1, progress=False)
+             for i, p in enumerate(plans)]
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=":0") as cluster:
+        res = sweep_many([SweepSpec(p, tmp_path / f"dask{i}") for i, p in enumerate(plans)],
+                         executor="dask", address=cluster.scheduler_address, progress=False)
+    for r, ref in zip(res, local, strict=True):
+        assert sorted(r.ran) == sorted(ref.ran) and len(r.ran) == 2
+        for key in ref.ran:
+            assert np.array_equal(makespans(r.out, key), makespans(ref.out, key))
+    # the two scenes differ, so a point routed to the wrong folder would show
+    key = res[0].ran[0]
+    assert not np.array_equal(makespans(res[0].out, key), makespans(res[1].out, key))
