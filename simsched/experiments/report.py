@@ -129,7 +129,10 @@ def render(summary: dict[str, Any], figures: list[Path], folder: Path) -> str:
               "The same runs on `h100-sxm-dgx-2023`, and HEFT, dmda and heteroprio beside "
               "the paper's policies (speedup against each part's reference run on the same "
               "machine).", "", *whatif_tables(summary),
-              "## Where the time went", "", "| step | wall s |", "|---|---|"]
+              "## Where the time went", "",
+              "The parts' sweeps share one pool of workers: `sweep.<part>.done_at` is when "
+              "that part's last point was written, in seconds from the start of its sweeps.", "",
+              "| step | wall s |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in summary.get("wall_s", {}).items()]
     return "\n".join(lines) + "\n"
 

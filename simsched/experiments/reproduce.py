@@ -338,8 +338,8 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
         results = sweep_many(specs, jobs=workers, cache=cache, progress=progress)
         for pp, res in zip(pps, results, strict=True):
             data[pp.part.name] = part_data(pp, res.out, cache)
-            if res.finished_s is not None:  # when its last point landed
-                wall[f"sweep.{pp.part.name}"] = res.finished_s
+            if res.finished_s is not None:  # the parts share the pool: when it ended
+                wall[f"sweep.{pp.part.name}.done_at"] = res.finished_s
         wall["sweeps"] += time.perf_counter() - t
 
     t = time.perf_counter()
