@@ -308,3 +308,17 @@ def test_sweep_many_on_a_dask_cluster_ships_each_trace_and_routes_each_point(tmp
     # the two scenes differ, so a point routed to the wrong folder would show
     key = res[0].ran[0]
     assert not np.array_equal(makespans(res[0].out, key), makespans(res[1].out, key))
+
+
+def test_a_finished_sweep_reruns_without_its_trace(tiny, tmp_path, cache_dir):
+    """Nothing left to run: no trace is loaded, so none is recorded again
+    (the cache may have been cleared since)."""
+    import shutil
+
+    plan = small_plan(tiny)
+    first = sweep(plan, tmp_path / "out", jobs=1, progress=False)
+    assert len(first.ran) == 8
+    shutil.rmtree(cache_dir / "traces")
+    again = sweep(plan, tmp_path / "out", jobs=1, progress=False)
+    assert again.ran == [] and sorted(again.skipped) == sorted(first.ran)
+    assert not (cache_dir / "traces").exists()

@@ -501,7 +501,9 @@ def sweep_many(specs: Sequence[SweepSpec], *, jobs: int | None = None, executor:
     opened = [_OpenSweep(spec, progress) for spec in specs]
     todo = any(o.todo for o in opened)
     dask_client = _dask_client(address, client) if executor == "dask" and todo else None
-    traces = [obtain_trace(o.first.scenario, cache, progress=progress)[0] for o in opened]
+    # A sweep with nothing left to run needs no trace (nor its physics).
+    traces = [obtain_trace(o.first.scenario, cache, progress=progress)[0] if o.todo else None
+              for o in opened]
     bar = _bar(sum(len(o.points) for o in opened), sum(len(o.done) for o in opened), progress)
 
     def finished(s: int, res: PointOutput) -> None:
@@ -510,8 +512,8 @@ def sweep_many(specs: Sequence[SweepSpec], *, jobs: int | None = None, executor:
         if on_point is not None:
             on_point(res)
 
-    sweeps = [(o.jobs(trace), workload(trace, o.first.steps))
-              for o, trace in zip(opened, traces, strict=True)]
+    sweeps = [(o.jobs(trace), workload(trace, o.first.steps)) if trace is not None
+              else ([], Workload(0.0, 0.0)) for o, trace in zip(opened, traces, strict=True)]
     try:
         if dask_client is not None:
             _run_dask(dask_client, sweeps, traces, finished)
@@ -549,13 +551,14 @@ def _run_local(groups: list[GroupJob], workers: int, finished) -> None:
     pool.shutdown()
 
 
-def _run_dask(client, sweeps: list[tuple[list[PointJob], Workload]], traces: list[Trace],
-              finished) -> None:
+def _run_dask(client, sweeps: list[tuple[list[PointJob], Workload]],
+              traces: list[Trace | None], finished) -> None:
     from distributed import as_completed
 
     # Ship each trace once to every worker instead of with each job: a remote
     # worker need not see this machine's cache.
-    shared = [client.scatter(trace, broadcast=True) for trace in traces]
+    shared = [client.scatter(trace, broadcast=True) if trace is not None else None
+              for trace in traces]
     # Lockstep groups, one per worker thread of the cluster, as locally: a
     # group builds each step's graph once for all its points.
     threads = sum(client.nthreads().values()) or 1
