@@ -137,10 +137,11 @@ def test_sweep_keeps_the_worst_iteration_the_rerun_would_draw(changing, tmp_path
     worst + 1 steps (what reproduce did before), task by task."""
     from dataclasses import replace
 
+    from simsched.experiments.lockstep import group_points
     from simsched.experiments.results import load_run, write_run
     from simsched.experiments.simulate import simulate
     from simsched.experiments.summary import per_iteration_speedup
-    from simsched.experiments.sweep import group_points, plan_sweep, sweep
+    from simsched.experiments.sweep import plan_sweep, sweep
 
     machine = "gtx295-quad-nehalem-2010"
     plan = plan_sweep(str(changing), gpus=[1, 2, 8], cpus=[0], policies=["work_stealing"],
@@ -194,8 +195,8 @@ def test_step_partitions_counts_the_partitions_of_every_built_graph(changing, ca
 
 
 def test_a_sweeps_workload_is_read_from_the_trace_without_building_graphs(tmp_path, cache_dir):
+    from simsched.experiments.lockstep import workload
     from simsched.experiments.simulate import distinct_steps, trace_graphs
-    from simsched.experiments.sweep import workload
 
     path = write_scenario(tmp_path, steps=6, objects=4)
     write_trace(load_scenario(path), cache_dir, iterations=lambda s: 3)  # 0-1 touch at 1, 2

@@ -256,7 +256,7 @@ def test_sweep_many_checks_every_folder_before_running_any(tiny, tmp_path):
 
 
 def test_group_sweeps_places_every_point_once_and_hands_out_the_largest_first(tiny):
-    from simsched.experiments.sweep import PointJob, Workload, group_sweeps
+    from simsched.experiments.lockstep import PointJob, Workload, group_sweeps
 
     big = [PointJob(p, r, "big", "none") for p, r in small_plan(tiny)]
     small = [PointJob(p, r, "small", "none") for p, r in small_plan(tiny, ("round_robin",))]

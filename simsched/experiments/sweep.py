@@ -6,9 +6,10 @@ process; the points then run in parallel — a ``ProcessPoolExecutor`` over
 the machine's cores (spawn-safe: the job and its worker function are plain
 picklable data and a module-level function), or the same jobs on a
 dask.distributed cluster.  The points run as lockstep groups, one per
-worker process (or cluster worker thread) (:func:`group_points`,
+worker process (or cluster worker thread) (:mod:`simsched.experiments.lockstep`,
 :func:`run_group`): a group builds each step's graph once and its plan once
-per plan family for all its points.
+per plan family for all its points.  :func:`sweep_many` runs several sweeps,
+each into its own folder, on one set of workers.
 
 Output folder::
 
@@ -27,44 +28,49 @@ calibration it ran with (their contents, not their file names) and the
 simulator's own source code.  A finished point whose fingerprint no longer
 matches -- a profile file edited, a calibration refitted, the code changed --
 is run again rather than reused, so a resumed sweep never mixes results
-of different inputs.
+of different inputs (:mod:`simsched.experiments.sweep_index`).
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from simsched.errors import ConfigError
+from simsched.experiments.lockstep import (
+    GroupJob,
+    PointJob,
+    Workload,
+    group_sweeps,
+    workload,
+)
 from simsched.experiments.results import run_files, write_files
 from simsched.experiments.simulate import (
     ResolvedRun,
     RunConfig,
     Simulation,
-    distinct_steps,
     execute,
     execute_group,
     obtain_trace,
-    plan_family,
     resolve,
 )
+from simsched.experiments.sweep_index import (
+    identity,
+    open_index,
+    point_fingerprint,
+    read_summary,
+    write_index,
+)
 from simsched.policies import POLICIES
-from simsched.runtime.records import write_csv
 from simsched.scenario import load_scenario
-from simsched.workload.graph import step_partitions
-from simsched.workload.trace import Trace, load_trace, scenario_hash
+from simsched.workload.trace import Trace, load_trace
 
-SWEEP_FORMAT = "simsched-sweep"
-SWEEP_VERSION = 1
 EXECUTORS = ("local", "dask")
 #: Seconds to wait for a dask scheduler before calling the address unreachable.
 DASK_CONNECT_TIMEOUT_S = 5.0
@@ -88,32 +94,6 @@ class SweepPoint:
     def row(self) -> dict[str, Any]:
         return {"key": self.key, "machine": self.machine, "gpus": self.gpus, "cpus": self.cpus,
                 "policy": self.policy, "options": dict(self.options)}
-
-
-@dataclass(frozen=True)
-class PointJob:
-    """What a worker needs for one point: picklable, no open files."""
-
-    point: SweepPoint
-    run: ResolvedRun
-    trace_path: str
-    tasks: str
-    #: key of another point: keep this point's task records of the iteration
-    #: where that point's makespan over this one's is lowest (its least
-    #: efficient iteration against that reference), when both run in one group
-    tasks_at_worst_vs: str | None = None
-
-
-@dataclass(frozen=True)
-class GroupJob:
-    """Points run in lockstep by one worker (:func:`run_group`)."""
-
-    jobs: tuple[PointJob, ...]
-    trace_path: str
-    #: which sweep of :func:`sweep_many` the points belong to
-    sweep: int = 0
-    #: estimated cost (:func:`group_sweeps`), the order to hand groups out in
-    cost: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -248,141 +228,6 @@ def _output(job: PointJob, trace: Trace, result, tasks, wall=None) -> PointOutpu
     return PointOutput(job.point.key, files, sim.summary())
 
 
-#: Seconds a lockstep group spends, measured on the full-size Fig 3 sweep
-#: (the ``wall_s`` of its points' ``run.json``): per task of each distinct
-#: step graph, building it (2.0 us), its plan structure (1.65 us) and one plan
-#: family's durations (0.73 us); per partition of each simulated step, a run
-#: (12.5 us plus 4.1 us per PU: more PUs steal and copy more); per point,
-#: writing its results (0.1 s).  Estimates: they only order and balance the
-#: groups.
-GRAPH_S, STRUCTURE_S, PLAN_S = 2.0e-6, 1.65e-6, 0.73e-6
-RUN_S, PU_S, POINT_S = 12.5e-6, 4.1e-6, 0.1
-
-
-@dataclass(frozen=True)
-class Workload:
-    """How much a sweep's points simulate, read from its trace.
-
-    graph_tasks: kernel calls of its distinct steps, about one task each
-    (each distinct step graph is built and planned once per group);
-    partition_steps: partitions each run simulates.
-    """
-
-    graph_tasks: float
-    partition_steps: float
-
-
-def workload(trace: Trace, steps: int) -> Workload:
-    """The :class:`Workload` of ``steps`` steps of ``trace`` (no graph built)."""
-    a = trace.arrays
-    calls = np.bincount(a["kernel_step"], weights=a["kernel_calls"], minlength=trace.n_steps)
-    return Workload(float(calls[distinct_steps(trace, steps)].sum()),
-                    float(step_partitions(trace, steps).sum()))
-
-
-def _run_cost(j: PointJob, w: Workload) -> float:
-    return w.partition_steps * (RUN_S + PU_S * (j.run.gpus + j.run.cpus)) + POINT_S
-
-
-def _group_cost(jobs: Sequence[PointJob], w: Workload) -> float:
-    families = {plan_family(j.run) for j in jobs}
-    return (w.graph_tasks * (GRAPH_S + STRUCTURE_S + PLAN_S * len(families))
-            + sum(_run_cost(j, w) for j in jobs))
-
-
-def group_points(jobs: list[PointJob], workers: int) -> list[GroupJob]:
-    """Split one sweep's ``jobs`` into at most ``workers`` lockstep groups of
-    about equal cost (:func:`group_sweeps` for a single sweep of the Fig 3
-    sweep's workload per step)."""
-    return group_sweeps([(jobs, Workload(7500.0, 1650.0))], workers)
-
-
-def group_sweeps(sweeps: Sequence[tuple[Sequence[PointJob], Workload]],
-                 workers: int) -> list[GroupJob]:
-    """Lockstep groups for the points of several sweeps sharing ``workers``.
-
-    sweeps: each sweep's jobs and its :class:`Workload`.  A group pays each
-    distinct step graph and its plan structure once, its durations once per
-    plan family (:func:`plan_family`), then every run; so the points go,
-    largest first, to the worker where they end up cheapest (greedy LPT on
-    the marginal cost: the graphs and structures of a sweep once per worker
-    that runs any of its points, the durations once per family there, every
-    run).  A worker's points of one sweep form one group; a point that keeps
-    the tasks of its worst iteration against a reference point travels with
-    that reference.
-
-    Three groupings are weighed: that greedy placement with the bundles in
-    order of size, the same with the bundles of the costliest sweep first,
-    and each sweep as one group (no step graph built twice); the one whose
-    groups, handed out most expensive first, end soonest is kept (the one
-    with fewer groups on a tie).
-
-    Returns the groups most expensive first, the order in which to hand them
-    to free workers: the costs are estimates, so a worker that finishes early
-    takes the next group instead of idling at a barrier.
-    """
-    bundles: list[tuple[int, Workload, list[PointJob]]] = []
-    for s, (jobs, w) in enumerate(sweeps):
-        keys = {j.point.key for j in jobs}
-        linked: dict[str, list[PointJob]] = {}
-        for j in jobs:
-            head = j.tasks_at_worst_vs if j.tasks_at_worst_vs in keys else j.point.key
-            linked.setdefault(head, []).append(j)
-        bundles += [(s, w, b) for b in linked.values()]
-    if not bundles:
-        return []
-    totals = [_group_cost(jobs, w) if jobs else 0.0 for jobs, w in sweeps]
-
-    def by_bundle(x):
-        return -sum(_run_cost(j, x[1]) for j in x[2]), x[0], x[2][0].point.key
-
-    def by_sweep(x):
-        return -totals[x[0]], x[0], by_bundle(x)
-
-    candidates = [[GroupJob(tuple(jobs), jobs[0].trace_path, s, totals[s])
-                   for s, (jobs, _) in enumerate(sweeps) if jobs]]
-    candidates += [_lpt(sorted(bundles, key=order), sweeps, workers)
-                   for order in (by_bundle, by_sweep)]
-    best = min(candidates, key=lambda gs: (_dispatch_s(gs, workers), len(gs)))
-    return sorted(best, key=lambda g: -g.cost)
-
-
-def _lpt(bundles, sweeps, workers: int) -> list[GroupJob]:
-    """Bundles, in the given order, each to the worker where it ends up
-    cheapest; a worker's points of one sweep are one group."""
-    n = min(workers, len(bundles))
-    members: list[dict[int, list[PointJob]]] = [{} for _ in range(n)]
-    families: list[set] = [set() for _ in range(n)]
-    loads = [0.0] * n
-    for s, w, b in bundles:
-        fam = {(s, plan_family(j.run)) for j in b}
-        cost = [w.graph_tasks * (((GRAPH_S + STRUCTURE_S) if s not in members[i] else 0.0)
-                                 + PLAN_S * len(fam - families[i]))
-                + sum(_run_cost(j, w) for j in b) for i in range(n)]
-        i = min(range(n), key=lambda k: (loads[k] + cost[k], k))
-        loads[i] += cost[i]
-        members[i].setdefault(s, []).extend(b)
-        families[i] |= fam
-    groups = []
-    for bin_ in members:
-        for s, jobs in bin_.items():
-            order = {j.point.key: i for i, j in enumerate(sweeps[s][0])}  # the sweep's order
-            ordered = tuple(sorted(jobs, key=lambda j: order[j.point.key]))
-            groups.append(GroupJob(ordered, ordered[0].trace_path, s,
-                                   _group_cost(ordered, sweeps[s][1])))
-    return groups
-
-
-def _dispatch_s(groups: Sequence[GroupJob], workers: int) -> float:
-    """Estimated seconds until the last group ends when the groups, most
-    expensive first, go to whichever worker is free."""
-    free = [0.0] * max(1, workers)
-    for g in sorted(groups, key=lambda g: -g.cost):
-        i = free.index(min(free))
-        free[i] += g.cost
-    return max(free)
-
-
 _TRACES: dict[str, Trace] = {}
 
 
@@ -414,7 +259,7 @@ class _OpenSweep:
             raise ConfigError("sweep", str(spec.out), "has no point to run")
         self.spec, self.points, self.out = spec, list(spec.points), Path(spec.out)
         self.first = self.points[0][1]
-        self.index = _open_index(self.out, _identity(self.first), [p for p, _ in self.points])
+        self.index = open_index(self.out, identity(self.first), [p for p, _ in self.points])
         self.prints = {p.key: point_fingerprint(r) for p, r in self.points}
         status, prints = self.index["status"], self.index["fingerprint"]
         before = {k for k, st in status.items()
@@ -430,7 +275,7 @@ class _OpenSweep:
         for k in self.stale:
             status[k] = "pending"
         self.ran: list[str] = []
-        self.summaries = {k: _read_summary(self.out / "points" / k) for k in self.done}
+        self.summaries = {k: read_summary(self.out / "points" / k) for k in self.done}
         self.finished_s: float | None = None
 
     def jobs(self, trace: Trace) -> list[PointJob]:
@@ -445,10 +290,10 @@ class _OpenSweep:
         self.summaries[res.key] = res.summary
         self.ran.append(res.key)
         self.finished_s = at_s
-        _write_index(self.out, self.index, self.points, self.summaries)
+        write_index(self.out, self.index, self.points, self.summaries)
 
     def result(self) -> SweepResult:
-        _write_index(self.out, self.index, self.points, self.summaries)
+        write_index(self.out, self.index, self.points, self.summaries)
         return SweepResult(self.out, [p for p, _ in self.points], self.ran, sorted(self.done),
                            self.summaries, self.stale, self.finished_s)
 
@@ -591,96 +436,6 @@ def _dask_client(address: str | None, client):
         msg = " ".join(str(err).split()) or type(err).__name__
         raise ConfigError("--address", None, f"cannot reach dask scheduler at {address} "
                           f"within {DASK_CONNECT_TIMEOUT_S:g} s ({msg[:120]})") from None
-
-
-# --------------------------------------------------------------------------- index
-
-
-def _identity(run: ResolvedRun) -> dict[str, Any]:
-    sc = run.scenario
-    return {"scenario": sc.name, "scenario_hash": scenario_hash(sc.physics_dict())[:16],
-            "steps": sc.time.steps, "scale": sc.scale, "seed": run.seed,
-            "calibration": run.cpu_model.source}
-
-
-def point_fingerprint(run: ResolvedRun) -> str:
-    """A digest of everything a point's result depends on (see the module doc).
-
-    The profile and calibration enter by content, since a sweep folder
-    outlives edits to the files they were read from; the trace enters through
-    the scenario's physics hash (the sweep identity) and the code fingerprint,
-    which covers the physics revision.
-    """
-    doc = {"config": run.describe(), "profile": repr(run.profile),
-           "calibration": repr((run.cpu_model.fits, run.cpu_model.machine)),
-           "scenario": scenario_hash(run.scenario.physics_dict()), "code": code_fingerprint()}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:20]
-
-
-@lru_cache(maxsize=1)
-def code_fingerprint() -> str:
-    """A digest of the simulator's Python sources: any change to the code
-    that computes a result may change the result."""
-    root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()[:20]
-
-
-def _open_index(out: Path, identity: dict, points: Iterable[SweepPoint]) -> dict:
-    path = out / "sweep.json"
-    status: dict[str, str] = {}
-    prints: dict[str, str | None] = {}
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-        except ValueError as err:
-            raise ConfigError(str(path), None, f"unreadable sweep index ({err})") from None
-        if old.get("format") != SWEEP_FORMAT:
-            raise ConfigError(str(path), "format", f"expected {SWEEP_FORMAT!r}")
-        if old.get("identity") != identity:
-            diff = sorted(k for k in identity if old.get("identity", {}).get(k) != identity[k])
-            raise ConfigError(str(path), "identity", f"a different sweep ({', '.join(diff)} "
-                              "differ) was written here; choose another --out")
-        status = {p["key"]: p.get("status", "") for p in old.get("points", [])}
-        prints = {p["key"]: p.get("fingerprint") for p in old.get("points", [])}
-    elif out.exists() and any(out.iterdir()):
-        raise ConfigError(str(out), None, "exists, is not empty and holds no sweep.json: "
-                          "refusing to write into it; choose another --out")
-    for p in points:
-        status.setdefault(p.key, "pending")
-    return {"format": SWEEP_FORMAT, "version": SWEEP_VERSION, "identity": identity,
-            "status": status, "fingerprint": prints}
-
-
-def _write_index(out: Path, index: dict, points, summaries: dict) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for p, _ in points:
-        st = index["status"].get(p.key, "pending")
-        rows.append({**p.row(), "status": st, "dir": f"points/{p.key}",
-                     "fingerprint": index["fingerprint"].get(p.key),
-                     "summary": summaries.get(p.key)})
-    doc = {k: index[k] for k in ("format", "version", "identity")} | {"points": rows}
-    _atomic(out / "sweep.json", json.dumps(doc, indent=1, allow_nan=False))
-    flat = [{**{k: v for k, v in p.row().items() if k != "options"},
-             "options": ";".join(f"{k}={v}" for k, v in p.options), **summaries[p.key]}
-            for p, _ in points if p.key in summaries]
-    tmp = out / "summary.csv.tmp"
-    write_csv(tmp, flat)
-    os.replace(tmp, out / "summary.csv")
-
-
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def _read_summary(folder: Path) -> dict[str, Any]:
-    return json.loads((folder / "run.json").read_text())["summary"]
 
 
 def _bar(total: int, initial: int, enabled: bool):

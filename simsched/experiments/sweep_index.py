@@ -1,0 +1,119 @@
+"""A sweep folder's index (``sweep.json``, ``summary.csv``) and the
+fingerprints that decide whether a finished point may be reused.
+
+The index names the sweep (:func:`identity`: scenario, its physics hash,
+steps, scale, seed, calibration; another sweep into the same folder is
+refused) and every point's status and fingerprint: a digest of its resolved
+configuration, the contents of its machine profile and CPU calibration, the
+scenario hash and the simulator's sources (:func:`point_fingerprint`).
+Files are replaced atomically, so an interrupted write leaves the previous
+index.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterable
+from functools import lru_cache
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from simsched.errors import ConfigError
+from simsched.runtime.records import write_csv
+from simsched.workload.trace import scenario_hash
+
+if TYPE_CHECKING:
+    from simsched.experiments.simulate import ResolvedRun
+    from simsched.experiments.sweep import SweepPoint
+
+SWEEP_FORMAT = "simsched-sweep"
+SWEEP_VERSION = 1
+
+
+def identity(run: ResolvedRun) -> dict[str, Any]:
+    sc = run.scenario
+    return {"scenario": sc.name, "scenario_hash": scenario_hash(sc.physics_dict())[:16],
+            "steps": sc.time.steps, "scale": sc.scale, "seed": run.seed,
+            "calibration": run.cpu_model.source}
+
+
+def point_fingerprint(run: ResolvedRun) -> str:
+    """A digest of everything a point's result depends on (see the module doc).
+
+    The profile and calibration enter by content, since a sweep folder
+    outlives edits to the files they were read from; the trace enters through
+    the scenario's physics hash (the sweep identity) and the code fingerprint,
+    which covers the physics revision.
+    """
+    doc = {"config": run.describe(), "profile": repr(run.profile),
+           "calibration": repr((run.cpu_model.fits, run.cpu_model.machine)),
+           "scenario": scenario_hash(run.scenario.physics_dict()), "code": code_fingerprint()}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+@lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """A digest of the simulator's Python sources: any change to the code
+    that computes a result may change the result."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:20]
+
+
+def open_index(out: Path, identity: dict, points: Iterable[SweepPoint]) -> dict:
+    path = out / "sweep.json"
+    status: dict[str, str] = {}
+    prints: dict[str, str | None] = {}
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except ValueError as err:
+            raise ConfigError(str(path), None, f"unreadable sweep index ({err})") from None
+        if old.get("format") != SWEEP_FORMAT:
+            raise ConfigError(str(path), "format", f"expected {SWEEP_FORMAT!r}")
+        if old.get("identity") != identity:
+            diff = sorted(k for k in identity if old.get("identity", {}).get(k) != identity[k])
+            raise ConfigError(str(path), "identity", f"a different sweep ({', '.join(diff)} "
+                              "differ) was written here; choose another --out")
+        status = {p["key"]: p.get("status", "") for p in old.get("points", [])}
+        prints = {p["key"]: p.get("fingerprint") for p in old.get("points", [])}
+    elif out.exists() and any(out.iterdir()):
+        raise ConfigError(str(out), None, "exists, is not empty and holds no sweep.json: "
+                          "refusing to write into it; choose another --out")
+    for p in points:
+        status.setdefault(p.key, "pending")
+    return {"format": SWEEP_FORMAT, "version": SWEEP_VERSION, "identity": identity,
+            "status": status, "fingerprint": prints}
+
+
+def write_index(out: Path, index: dict, points, summaries: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for p, _ in points:
+        st = index["status"].get(p.key, "pending")
+        rows.append({**p.row(), "status": st, "dir": f"points/{p.key}",
+                     "fingerprint": index["fingerprint"].get(p.key),
+                     "summary": summaries.get(p.key)})
+    doc = {k: index[k] for k in ("format", "version", "identity")} | {"points": rows}
+    atomic_write(out / "sweep.json", json.dumps(doc, indent=1, allow_nan=False))
+    flat = [{**{k: v for k, v in p.row().items() if k != "options"},
+             "options": ";".join(f"{k}={v}" for k, v in p.options), **summaries[p.key]}
+            for p, _ in points if p.key in summaries]
+    tmp = out / "summary.csv.tmp"
+    write_csv(tmp, flat)
+    os.replace(tmp, out / "summary.csv")
+
+
+def atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def read_summary(folder: Path) -> dict[str, Any]:
+    return json.loads((folder / "run.json").read_text())["summary"]
