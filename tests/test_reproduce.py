@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -64,13 +65,31 @@ def test_rerun_resumes_every_sweep(reproduced):
     assert again.wall_s["sweeps"] < reproduced.wall_s["sweeps"]
 
 
-def test_two_workers_overlap_the_heaviest_physics_and_give_the_same_results(reproduced,
-                                                                          tmp_path):
+@pytest.mark.parametrize("heavy_done", [False, True], ids=["physics still running",
+                                                         "physics done first"])
+def test_two_workers_overlap_the_heaviest_physics_and_give_the_same_results(
+        reproduced, tmp_path, monkeypatch, heavy_done):
     # From an empty cache with two workers the heaviest scene records in the
-    # background while the others are recorded and swept: same numbers as one
-    # worker doing everything in turn.
+    # background while the others are recorded, then swept on the other core
+    # -- or, when it is done by then, every sweep runs on both: the same
+    # numbers as one worker doing everything in turn.
+    from concurrent.futures import Future
+
+    import simsched.experiments.reproduce as reproduce_module
+
+    calls: list[list[str]] = []
+    real = reproduce_module.sweep_many
+
+    def recording(specs, **kwargs):
+        calls.append([Path(s.out).name for s in specs])
+        return real(specs, **kwargs)
+
+    monkeypatch.setattr(reproduce_module, "sweep_many", recording)
+    monkeypatch.setattr(Future, "done", lambda self: heavy_done)
     res = reproduce(tmp_path / "out", sizes=TINY, jobs=2, cache=tmp_path / "cache",
                     whatif=False, progress=False)
+    parts = [pp.part.name for pp in plan(TINY, whatif=False)]
+    assert calls == ([parts] if heavy_done else [parts[1:], parts[:1]])
     assert res.summary["values"] == reproduced.summary["values"]
     assert res.summary["claims"] == reproduced.summary["claims"]
     assert "traces.others" in res.wall_s

@@ -349,8 +349,11 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
     if jobs >= 2 and len(missing) >= 2:
         # The heaviest scene's physics (the falling objects) takes longer than
         # all the others together: record it in the background on one core,
-        # and meanwhile record the other scenes and run their sweeps on the rest.
+        # and meanwhile record the other scenes and run their sweeps on the
+        # rest -- unless it has finished by then (reduced sizes), in which
+        # case all the sweeps run together on every core.
         heavy = missing[0]
+        later = [pp for pp in planned if pp.scenario.name == heavy.name]
         with _single_threaded_blas(), ProcessPoolExecutor(
                 1, mp_context=_spawn()) as background:
             pending = background.submit(_record, heavy.source, heavy.scale, heavy.time.steps,
@@ -360,10 +363,13 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
             others = [pp for pp in planned if pp.scenario.name != heavy.name]
             physics = record_traces(others, jobs=jobs - 1, cache=cache, progress=progress)
             wall["traces.others"] = time.perf_counter() - t
-            run_sweeps(others, jobs - 1)
+            if pending.done():  # small scenes: every sweep can have every core
+                later = planned
+            else:
+                run_sweeps(others, jobs - 1)
             physics[heavy.name] = pending.result()[1]
         wall["traces"] = time.perf_counter() - t - wall["sweeps"]
-        run_sweeps([pp for pp in planned if pp.scenario.name == heavy.name], jobs)
+        run_sweeps(later, jobs)
     else:
         physics = record_traces(planned, jobs=jobs, cache=cache, progress=progress)
         wall["traces"] = time.perf_counter() - t
