@@ -6,7 +6,8 @@
    processes (one scene each, the largest first), since the physics is what
    takes the time.  With two or more missing and two or more cores, the
    heaviest scene records in the background while the others are recorded
-   and swept on the remaining cores;
+   and swept on the remaining cores (all sweeps run together on every core
+   instead when it has finished by the time the others are recorded);
 3. *calibration* — the bundled CPU calibration (``models/calibration``), or
    the file the caller names;
 4. *sweeps* — one sweep folder per part, all run together on every core
