@@ -26,9 +26,10 @@ from pathlib import Path
 
 from simsched.experiments import paper
 from simsched.experiments import reproduce as rep
+from simsched.experiments.lockstep import PointJob
 from simsched.experiments.results import write_files
 from simsched.experiments.simulate import obtain_trace
-from simsched.experiments.sweep import PointJob, run_point, sweep
+from simsched.experiments.sweep import run_point, sweep
 
 
 def per_point(pp: rep.PlannedPart, out: Path, jobs: int) -> float:

@@ -187,17 +187,26 @@ def test_host_resident_scalars_are_no_communication():
     assert dag[(1, 4)] == 0.0
 
 
-def test_object_graph_matches_its_definition_on_every_step_and_is_shared(changing):  # noqa: F811
+def test_object_graph_matches_its_definition_on_every_step_and_is_shared(
+        changing, monkeypatch):  # noqa: F811
     """Against a set-and-dict restatement on real step graphs: an edge per
     pair of objects that access a common non-scalar datum, weighted by those
     data's bytes, in the order the pairs first share a datum; the part that
     depends on the graph alone is computed once per graph object."""
     from simsched.experiments.simulate import obtain_trace
+    from simsched.policies import partitioning
     from simsched.policies.partitioning import object_graph, object_links
     from simsched.scenario import load_scenario
     from simsched.workload.graph import step_graph
 
     trace, _ = obtain_trace(load_scenario(changing))
+    real = partitioning._object_links
+    computed: list = []
+
+    def spy(graph):
+        computed.append(graph)
+        return real(graph)
+
     rng = np.random.default_rng(3)
     with_edges = 0
     for s in range(trace.n_steps):
@@ -218,15 +227,29 @@ def test_object_graph_matches_its_definition_on_every_step_and_is_shared(changin
         seconds = rng.random(graph.n_partitions)
         g = object_graph(graph, seconds)
         assert g.keys == tuple(keys)
-        assert [tuple(e) for e in g.edges.tolist()] == list(expected)
-        assert g.edge_bytes.tolist() == list(expected.values())
+        links = object_links(graph)  # the pairs in the order they first share a datum
+        assert [tuple(e) for e in links.edges.tolist()] == list(expected)
+        assert links.edge_bytes.tolist() == list(expected.values())
+        # the partition graph holds them canonically, sorted
+        assert [tuple(e) for e in g.edges.tolist()] == sorted(expected)
+        assert g.edge_bytes.tolist() == [expected[e] for e in sorted(expected)]
         weights = [sum(seconds[p] for p in range(graph.n_partitions)
                        if graph.partitions[p].obj == k) for k in keys]
         assert np.allclose(g.weights_s, weights, rtol=1e-12, atol=0)
         with_edges += bool(expected)
-        # a second run's durations: same links object, its own weights
-        links = object_links(graph)
+        # a second run's durations: the links are not computed again, the
+        # weights are its own
+        computed.clear()
+        monkeypatch.setattr(partitioning, "_object_links", spy)
         again = object_graph(graph, 2 * seconds)
-        assert object_links(graph) is links and np.array_equal(again.edges, g.edges)
+        assert computed == [] and object_links(graph) is links
+        assert np.array_equal(again.edges, g.edges)
         assert np.allclose(again.weights_s, 2 * g.weights_s, rtol=1e-12, atol=0)
+        monkeypatch.undo()
     assert with_edges >= 3  # the contact set changes: several steps have edges
+    fresh = step_graph(trace, 1)  # a new graph object is computed once, then shared
+    computed.clear()
+    monkeypatch.setattr(partitioning, "_object_links", spy)
+    object_graph(fresh, np.ones(fresh.n_partitions))
+    object_graph(fresh, np.ones(fresh.n_partitions))
+    assert computed == [fresh]

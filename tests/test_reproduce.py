@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from simsched.cli import main
+from simsched.errors import ConfigError
 from simsched.experiments import paper
 from simsched.experiments.published import CLAIMS, VALUES
 from simsched.experiments.reproduce import Sizes, plan, reproduce
@@ -81,7 +82,7 @@ def test_two_workers_overlap_the_heaviest_physics_and_give_the_same_results(
     real = reproduce_module.sweep_many
 
     def recording(specs, **kwargs):
-        calls.append([Path(s.out).name for s in specs])
+        calls.append(([Path(s.out).name for s in specs], kwargs["jobs"]))
         return real(specs, **kwargs)
 
     monkeypatch.setattr(reproduce_module, "sweep_many", recording)
@@ -89,7 +90,7 @@ def test_two_workers_overlap_the_heaviest_physics_and_give_the_same_results(
     res = reproduce(tmp_path / "out", sizes=TINY, jobs=2, cache=tmp_path / "cache",
                     whatif=False, progress=False)
     parts = [pp.part.name for pp in plan(TINY, whatif=False)]
-    assert calls == ([parts] if heavy_done else [parts[1:], parts[:1]])
+    assert calls == ([(parts, 2)] if heavy_done else [(parts[1:], 1), (parts[:1], 2)])
     assert res.summary["values"] == reproduced.summary["values"]
     assert res.summary["claims"] == reproduced.summary["claims"]
     assert "traces.others" in res.wall_s
@@ -142,3 +143,17 @@ def test_whatif_flags_exclude_each_other(capsys):
     with pytest.raises(SystemExit) as err:
         main(["reproduce", "--whatif", "--no-whatif"])
     assert err.value.code != 0
+
+
+def test_a_folder_of_another_sweep_is_refused_before_any_physics(tmp_path):
+    """From an empty cache the physics takes minutes: a part's folder that
+    holds something else must stop the run before it, writing nothing."""
+    cache = tmp_path / "cache"
+    stray = tmp_path / "out" / "sweeps" / "fig3"
+    stray.mkdir(parents=True)
+    (stray / "notes.txt").write_text("not a sweep")
+    with pytest.raises(ConfigError, match="fig3.*holds no sweep.json"):
+        reproduce(tmp_path / "out", sizes=TINY, jobs=2, cache=cache, whatif=False,
+                  progress=False)
+    assert not cache.exists() or not any(cache.rglob("trace.json"))
+    assert sorted(p.name for p in (tmp_path / "out" / "sweeps").iterdir()) == ["fig3"]

@@ -137,7 +137,7 @@ def test_sweep_keeps_the_worst_iteration_the_rerun_would_draw(changing, tmp_path
     worst + 1 steps (what reproduce did before), task by task."""
     from dataclasses import replace
 
-    from simsched.experiments.lockstep import group_points
+    from simsched.experiments.lockstep import group_sweeps, workload
     from simsched.experiments.results import load_run, write_run
     from simsched.experiments.simulate import simulate
     from simsched.experiments.summary import per_iteration_speedup
@@ -167,7 +167,8 @@ def test_sweep_keeps_the_worst_iteration_the_rerun_would_draw(changing, tmp_path
     # the worst point travels with its reference, whatever the worker count
     jobs = [j for j in _jobs(plan, {eight: one})]
     for workers in (1, 2, 3):
-        groups = group_points(jobs, workers)
+        trace, _ = obtain_trace(plan[0][1].scenario)
+        groups = group_sweeps([(jobs, workload(trace, trace.n_steps))], workers)
         assert len(groups) <= workers
         assert sorted(j.point.key for g in groups for j in g.jobs) == sorted(keys)
         home = [g for g in groups if eight in [j.point.key for j in g.jobs]]
@@ -175,7 +176,7 @@ def test_sweep_keeps_the_worst_iteration_the_rerun_would_draw(changing, tmp_path
 
 
 def _jobs(plan, worst):
-    from simsched.experiments.sweep import PointJob
+    from simsched.experiments.lockstep import PointJob
 
     return [PointJob(p, r, "unused", "none", worst.get(p.key)) for p, r in plan]
 

@@ -227,8 +227,11 @@ def test_sweep_many_runs_several_sweeps_on_one_pool_as_each_alone(tiny, tmp_path
     a_plan, b_plan = small_plan(tiny, ("work_stealing",)), small_plan(tiny, ("round_robin",))
     alone = [sweep(p, tmp_path / f"alone{i}", jobs=1, progress=False)
              for i, p in enumerate((a_plan, b_plan))]
+    landed: list[tuple[int, str]] = []
     both = sweep_many([SweepSpec(a_plan, tmp_path / "a"), SweepSpec(b_plan, tmp_path / "b")],
-                      jobs=2, progress=False)
+                      jobs=2, progress=False, on_point=lambda s, res: landed.append((s, res.key)))
+    assert sorted(landed) == sorted([(0, p.key) for p, _ in a_plan]
+                                    + [(1, p.key) for p, _ in b_plan])
     for res, ref in zip(both, alone, strict=True):
         assert sorted(res.ran) == sorted(ref.ran) and len(res.ran) == 4
         assert res.finished_s is not None and res.finished_s > 0
@@ -253,6 +256,11 @@ def test_sweep_many_checks_every_folder_before_running_any(tiny, tmp_path):
     assert not (tmp_path / "first").exists()  # nothing ran, nothing was written
     with pytest.raises(ConfigError, match="has no point"):
         sweep_many([SweepSpec([], tmp_path / "empty")], progress=False)
+    same = tmp_path / "same"
+    with pytest.raises(ConfigError, match="sweeps 0 and 1 write the same folder"):
+        sweep_many([SweepSpec(small_plan(tiny), same), SweepSpec(other, same / ".." / "same")],
+                   jobs=1, progress=False)
+    assert not same.exists()
 
 
 def test_group_sweeps_places_every_point_once_and_hands_out_the_largest_first(tiny):

@@ -93,13 +93,6 @@ def _group_cost(jobs: Sequence[PointJob], w: Workload) -> float:
             + sum(_run_cost(j, w) for j in jobs))
 
 
-def group_points(jobs: list[PointJob], workers: int) -> list[GroupJob]:
-    """Split one sweep's ``jobs`` into at most ``workers`` lockstep groups of
-    about equal cost (:func:`group_sweeps` for a single sweep of the Fig 3
-    sweep's workload per step)."""
-    return group_sweeps([(jobs, Workload(7500.0, 1650.0))], workers)
-
-
 def group_sweeps(sweeps: Sequence[tuple[Sequence[PointJob], Workload]],
                  workers: int) -> list[GroupJob]:
     """Lockstep groups for the points of several sweeps sharing ``workers``.

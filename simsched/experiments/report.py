@@ -130,8 +130,10 @@ def render(summary: dict[str, Any], figures: list[Path], folder: Path) -> str:
               "the paper's policies (speedup against each part's reference run on the same "
               "machine).", "", *whatif_tables(summary),
               "## Where the time went", "",
-              "The parts' sweeps share one pool of workers: `sweep.<part>.done_at` is when "
-              "that part's last point was written, in seconds from the start of its sweeps.", "",
+              "`sweep.<part>.done_at` is when that part's last point was written, in seconds "
+              "from the start of the call that swept it: the parts share one pool of workers, "
+              "or, from an empty cache, the parts swept beside the background physics share "
+              "one and the rest a second.", "",
               "| step | wall s |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in summary.get("wall_s", {}).items()]
     return "\n".join(lines) + "\n"

@@ -46,7 +46,7 @@ from simsched.experiments import paper
 from simsched.experiments.paper import Part, Point
 from simsched.experiments.simulate import ResolvedRun, RunConfig, resolve
 from simsched.experiments.summary import PartData, build_summary, fig3_metrics, whatif_summary
-from simsched.experiments.sweep import SweepPoint, SweepSpec, sweep, sweep_many
+from simsched.experiments.sweep import SweepPoint, SweepSpec, check_sweeps, sweep, sweep_many
 from simsched.scenario import Scenario, load_scenario
 from simsched.workload.trace import cache_root, find_cached, trace_folder
 
@@ -326,6 +326,14 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
     data: dict[str, PartData] = {}
     wall["sweeps"] = 0.0
 
+    def spec(pp: PlannedPart) -> SweepSpec:
+        return SweepSpec(list(pp.runs), out / "sweeps" / pp.part.name,
+                         tasks_at_worst=_gantt_tasks(pp))
+
+    # Every part's folder is checked now: the physics can take minutes, and a
+    # folder holding another sweep must not be found only after it.
+    check_sweeps([spec(pp) for pp in planned])
+
     def run_sweeps(pps: list[PlannedPart], workers: int) -> None:
         # One pool for all of them: a worker done with one part's points
         # takes the next part's instead of waiting for the slowest.
@@ -334,9 +342,8 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
             print("sweep " + ", ".join(f"{pp.part.name} ({len(pp.runs)} runs of "
                                        f"{pp.scenario.time.steps} steps)" for pp in pps),
                   flush=True)
-        specs = [SweepSpec(list(pp.runs), out / "sweeps" / pp.part.name,
-                           tasks_at_worst=_gantt_tasks(pp)) for pp in pps]
-        results = sweep_many(specs, jobs=workers, cache=cache, progress=progress)
+        results = sweep_many([spec(pp) for pp in pps], jobs=workers, cache=cache,
+                             progress=progress)
         for pp, res in zip(pps, results, strict=True):
             data[pp.part.name] = part_data(pp, res.out, cache)
             if res.finished_s is not None:  # the parts share the pool: when it ended

@@ -306,10 +306,11 @@ def sweep(points: list[tuple[SweepPoint, ResolvedRun]], out: str | Path, *,
           tasks_at_worst: dict[str, str] | None = None) -> SweepResult:
     """Run the planned ``points`` and write them under ``out`` (see the module doc).
 
-    jobs: worker processes for the local executor (default: every core; 1
-    runs in this process).  The local executor runs the points as lockstep
-    groups, one per worker (:func:`group_points`); a group's points are
-    written when the group ends.  executor ``"dask"`` with ``address``
+    jobs: worker processes for the local executor (default: every core; 1,
+    or a single group, runs in this process).  The local executor runs the
+    points as lockstep groups, at most one per worker
+    (:func:`~simsched.experiments.lockstep.group_sweeps`); a group's points
+    are written when the group ends.  executor ``"dask"`` with ``address``
     (host:port) or an existing ``client`` runs the same lockstep groups,
     one per worker thread of the cluster.
     on_point: called after each point is written.  tasks_at_worst: point key
@@ -320,22 +321,44 @@ def sweep(points: list[tuple[SweepPoint, ResolvedRun]], out: str | Path, *,
     """
     (res,) = sweep_many([SweepSpec(points, out, tasks, tasks_at_worst)], jobs=jobs,
                         executor=executor, address=address, client=client, cache=cache,
-                        progress=progress, on_point=on_point)
+                        progress=progress,
+                        on_point=None if on_point is None else lambda _, res: on_point(res))
     return res
+
+
+def check_sweeps(specs: Sequence[SweepSpec]) -> None:
+    """Refuse, with a one-line ConfigError, specs that :func:`sweep_many`
+    would refuse: no point, two specs into one folder, or a folder that holds
+    another sweep or is not a sweep.  Reads only; writes nothing."""
+    _distinct_folders(specs)
+    for spec in specs:
+        _OpenSweep(spec, progress=False)
+
+
+def _distinct_folders(specs: Sequence[SweepSpec]) -> None:
+    seen: dict[Path, int] = {}
+    for i, spec in enumerate(specs):
+        folder = Path(spec.out).resolve()
+        if folder in seen:
+            raise ConfigError("sweep", str(spec.out), f"sweeps {seen[folder]} and {i} write the "
+                              "same folder; give each its own")
+        seen[folder] = i
 
 
 def sweep_many(specs: Sequence[SweepSpec], *, jobs: int | None = None, executor: str = "local",
                address: str | None = None, client=None, cache: str | Path | None = None,
                progress: bool = True,
-               on_point: Callable[[PointOutput], None] | None = None) -> list[SweepResult]:
+               on_point: Callable[[int, PointOutput], None] | None = None) -> list[SweepResult]:
     """Run several sweeps (each its own folder, as :func:`sweep` writes it)
     on one set of workers, so that no worker waits for the others at the end
     of each sweep: every sweep's lockstep groups are made together
-    (:func:`group_sweeps`) and handed, most expensive first, to whichever
-    worker is free.  Every folder is opened and checked before anything
-    runs.  Returns one :class:`SweepResult` per spec, in order; a result's
-    ``finished_s`` is when its last point was written, in seconds from the
-    start.
+    (:func:`~simsched.experiments.lockstep.group_sweeps`) and handed, most
+    expensive first, to whichever worker is free.  Every folder is opened and
+    checked before anything runs (:func:`check_sweeps`).  Returns one
+    :class:`SweepResult` per spec, in order; a result's ``finished_s`` is
+    when its last point was written, in seconds from the start.
+    on_point: called with the spec's index and the point after each point
+    is written (keys repeat across sweeps).
     """
     if executor not in EXECUTORS:
         raise ConfigError("--executor", None, f"must be one of {list(EXECUTORS)}, got "
@@ -343,23 +366,26 @@ def sweep_many(specs: Sequence[SweepSpec], *, jobs: int | None = None, executor:
     if jobs is not None and jobs < 1:
         raise ConfigError("--jobs", None, f"must be >= 1, got {jobs}")
     t0 = time.perf_counter()
-    opened = [_OpenSweep(spec, progress) for spec in specs]
+    _distinct_folders(specs)
+    opened = [_OpenSweep(spec, progress) for spec in specs]  # each checks its folder
     todo = any(o.todo for o in opened)
     dask_client = _dask_client(address, client) if executor == "dask" and todo else None
-    # A sweep with nothing left to run needs no trace (nor its physics).
-    traces = [obtain_trace(o.first.scenario, cache, progress=progress)[0] if o.todo else None
-              for o in opened]
-    bar = _bar(sum(len(o.points) for o in opened), sum(len(o.done) for o in opened), progress)
-
-    def finished(s: int, res: PointOutput) -> None:
-        opened[s].finished(res, time.perf_counter() - t0)
-        bar.update(1)
-        if on_point is not None:
-            on_point(res)
-
-    sweeps = [(o.jobs(trace), workload(trace, o.first.steps)) if trace is not None
-              else ([], Workload(0.0, 0.0)) for o, trace in zip(opened, traces, strict=True)]
+    bar = None
     try:
+        # A sweep with nothing left to run needs no trace (nor its physics).
+        traces = [obtain_trace(o.first.scenario, cache, progress=progress)[0] if o.todo
+                  else None for o in opened]
+        sweeps = [(o.jobs(trace), workload(trace, o.first.steps)) if trace is not None
+                  else ([], Workload(0.0, 0.0)) for o, trace in zip(opened, traces, strict=True)]
+        bar = _bar(sum(len(o.points) for o in opened), sum(len(o.done) for o in opened),
+                   progress)
+
+        def finished(s: int, res: PointOutput) -> None:
+            opened[s].finished(res, time.perf_counter() - t0)
+            bar.update(1)
+            if on_point is not None:
+                on_point(s, res)
+
         if dask_client is not None:
             _run_dask(dask_client, sweeps, traces, finished)
         else:
@@ -372,7 +398,8 @@ def sweep_many(specs: Sequence[SweepSpec], *, jobs: int | None = None, executor:
             else:
                 _run_local(groups, workers, finished)
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         if dask_client is not None and client is None:
             dask_client.close()
     return [o.result() for o in opened]
