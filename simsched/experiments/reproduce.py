@@ -7,7 +7,8 @@
    takes the time.  With two or more missing and two or more cores, the
    heaviest scene records in the background while the others are recorded
    and swept on the remaining cores (all sweeps run together on every core
-   instead when it has finished by the time the others are recorded);
+   instead when it has finished by the time the others are recorded, or
+   soon after: up to as long again, at most :data:`WAIT_FOR_HEAVY_S`);
 3. *calibration* — the bundled CPU calibration (``models/calibration``), or
    the file the caller names;
 4. *sweeps* — one sweep folder per part, all run together on every core
@@ -34,7 +35,7 @@ import contextlib
 import json
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, as_completed, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,9 @@ from simsched.scenario import Scenario, load_scenario
 from simsched.workload.trace import cache_root, find_cached, trace_folder
 
 DEFAULT_OUT = Path("results") / "reproduce"
+#: Longest wait, once the other scenes are recorded, for the heaviest scene's
+#: physics to end so that every sweep gets every core (see :func:`reproduce`).
+WAIT_FOR_HEAVY_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -371,7 +375,12 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
             others = [pp for pp in planned if pp.scenario.name != heavy.name]
             physics = record_traces(others, jobs=jobs - 1, cache=cache, progress=progress)
             wall["traces.others"] = time.perf_counter() - t
-            if pending.done():  # small scenes: every sweep can have every core
+            # Small scenes: the heavy one is about done too, so wait a little
+            # for it and give every sweep every core.  At full size the other
+            # parts' sweeps end well before the heavy physics, so the wait
+            # (at most 10 s) is not on the critical path either way.
+            wait([pending], timeout=min(wall["traces.others"], WAIT_FOR_HEAVY_S))
+            if pending.done():
                 later = planned
             else:
                 run_sweeps(others, jobs - 1)
