@@ -107,6 +107,9 @@ class MappedPolicy(Policy):
         placement = self._keeper.placement
         fresh, self._fresh = self._fresh, False
         why = "METIS mapping" if fresh else "ran it last iteration (temporal locality)"
+        # One string for every partition: the log keeps a row per partition
+        # and iteration, millions in a full-size run.
+        mapped = f"{self.name}: {why}"
         queues: dict[int, list[int]] = {p.id: [] for p in self.pus}
         for part in view.graph.partitions:
             pu = placement.get(part.obj, 0)
@@ -114,7 +117,7 @@ class MappedPolicy(Policy):
                 pu = self._fallback_pu(view, part.id)
                 self._reason[part.id] = "mapped PU cannot run it: first PU that can"
             else:
-                self._reason[part.id] = f"{self.name}: {why}"
+                self._reason[part.id] = mapped
             queues[pu].append(part.id)
         return queues
 
