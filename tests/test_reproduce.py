@@ -59,6 +59,14 @@ def test_report_table_lists_every_value_and_claim(reproduced):
     assert "![fig3](figures/fig3.png)" in text
 
 
+def test_report_says_the_whatif_runs_were_not_made(reproduced):
+    text = (reproduced.out / "report.md").read_text()
+    section = text.split("## What if")[1].split("## ")[0]
+    assert reproduced.summary["config"]["whatif"] is False
+    assert "Not run: `simsched reproduce --whatif`" in section
+    assert "h100" not in section.split("for reference:")[1]
+
+
 def test_rerun_resumes_every_sweep(reproduced):
     again = reproduce(reproduced.out, sizes=TINY, jobs=1, cache=reproduced.out.parent / "cache",
                       whatif=False, progress=False)

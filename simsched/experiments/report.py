@@ -110,6 +110,19 @@ def whatif_tables(summary: dict[str, Any]) -> list[str]:
     return lines
 
 
+def whatif_section(summary: dict[str, Any]) -> list[str]:
+    """The what-if runs' tables, or why there are none (``config.whatif`` false)."""
+    if summary.get("config", {}).get("whatif", True):
+        return ["The same runs on `h100-sxm-dgx-2023`, and HEFT, dmda and heteroprio beside "
+                "the paper's policies (speedup against each part's reference run on the same "
+                "machine).", "", *whatif_tables(summary)]
+    return ["Not run: `simsched reproduce --whatif` adds the same runs on "
+            "`h100-sxm-dgx-2023` and HEFT, dmda and heteroprio beside the paper's policies "
+            "(off by default at full size, where they cost more than the paper's experiments; "
+            "`docs/reproduce.md`).  The paper's runs of each part, for reference:", "",
+            *whatif_tables(summary)]
+
+
 def render(summary: dict[str, Any], figures: list[Path], folder: Path) -> str:
     """The report text; figure links relative to ``folder``."""
     cfg = summary.get("config", {})
@@ -126,9 +139,7 @@ def render(summary: dict[str, Any], figures: list[Path], folder: Path) -> str:
     for f in pngs:
         lines += [f"![{f.stem}]({os.path.relpath(f, folder)})", ""]
     lines += ["## What if: the H100 machine and the comparison policies", "",
-              "The same runs on `h100-sxm-dgx-2023`, and HEFT, dmda and heteroprio beside "
-              "the paper's policies (speedup against each part's reference run on the same "
-              "machine).", "", *whatif_tables(summary),
+              *whatif_section(summary),
               "## Where the time went", "",
               "`sweep.<part>.done_at` is when that part's last point was written, in seconds "
               "from the start of the call that swept it: the parts share one pool of workers, "

@@ -393,7 +393,7 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
         run_sweeps(planned, jobs)
     data = {pp.part.name: data[pp.part.name] for pp in planned}  # the paper's order
     t = time.perf_counter()
-    config = _config(sizes, planned, jobs, physics)
+    config = _config(sizes, planned, jobs, physics, whatif)
     summary = build_summary(data, config=config,
                             whatif=whatif_summary(data, [pp.part for pp in planned]))
     fig_files = figures.draw_all(data, summary, out / "figures", progress=progress)
@@ -415,9 +415,9 @@ def reproduce(out: str | Path = DEFAULT_OUT, *, quick: bool = False, sizes: Size
 
 
 def _config(sizes: Sizes, planned: list[PlannedPart], jobs: int,
-            physics: dict[str, float]) -> dict[str, Any]:
+            physics: dict[str, float], whatif: bool) -> dict[str, Any]:
     first = planned[0].runs[0][1]
-    return {"scale": sizes.scale, "steps_cap": sizes.steps, "jobs": jobs,
+    return {"scale": sizes.scale, "steps_cap": sizes.steps, "jobs": jobs, "whatif": whatif,
             "calibration": first.cpu_model.source,
             "scenarios": {pp.part.name: {"file": pp.scenario.source,
                                          "steps": pp.scenario.time.steps,
