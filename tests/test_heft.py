@@ -2,6 +2,9 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_simulate_group import changing  # noqa: F401  (the fixture: a changing contact set)
 
 from simsched.errors import ScheduleError
 from simsched.policies.heft import Slot, heft, makespan, upward_ranks
@@ -104,3 +107,97 @@ def test_bad_graphs_raise_one_line(comp, edges):
     with pytest.raises(ScheduleError) as err:
         heft(np.array(comp, float), edges)
     assert "\n" not in str(err.value)
+
+
+def plain_heft(comp, edges):
+    """The textbook statement, as plainly as possible: recursive ranks, a
+    full scan of each PU's intervals for the earliest gap."""
+    n, p = comp.shape
+    succ = {i: [j for (a, j) in edges if a == i] for i in range(n)}
+    pred = {j: [i for (i, b) in edges if b == j] for j in range(n)}
+    pairs = [(a, b) for a in range(p) for b in range(p) if a != b]
+    scale = 1.0 - np.eye(p)
+
+    def move(c, a, b):
+        return float(scale[a, b] * c)
+
+    indeg = {j: len(pred[j]) for j in range(n)}
+    ready, topo = [i for i in range(n) if indeg[i] == 0], []
+    while ready:
+        i = ready.pop(0)
+        topo.append(i)
+        for j in succ[i]:
+            indeg[j] -= 1
+            if indeg[j] == 0:
+                ready.append(j)
+    rank: dict[int, float] = {}
+    for i in reversed(topo):
+        row = comp[i][np.isfinite(comp[i])]
+        rank[i] = row.mean() + max(
+            ((sum(move(edges[(i, j)], a, b) for a, b in pairs) / len(pairs) if pairs else 0.0)
+             + rank[j] for j in succ[i]), default=0.0)
+    tol = 1e-9 * max(max(rank.values()), 1e-300)
+    order = sorted(range(n), key=lambda t: (-round(rank[t] / tol), topo.index(t)))
+    busy = {q: [] for q in range(p)}
+    where: dict[int, Slot] = {}
+    for t in order:
+        best = None
+        for q in range(p):
+            if not np.isfinite(comp[t, q]):
+                continue
+            at = max((where[i].finish + move(edges[(i, t)], where[i].pu, q) for i in pred[t]),
+                     default=0.0)
+            for s, f in sorted(busy[q]):
+                if at + comp[t, q] <= s:
+                    break
+                at = max(at, f)
+            if best is None or at + comp[t, q] < best.finish:
+                best = Slot(t, q, float(at), float(at + comp[t, q]))
+        where[t] = best
+        busy[best.pu].append((best.start, best.finish))
+    return [where[t] for t in order]
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(1, 14), st.integers(1, 4), st.integers(0, 2**32 - 1))
+def test_heft_is_the_textbook_statement_on_random_dags(n, p, seed):
+    rng = np.random.default_rng(seed)
+    # Few distinct costs and values, so ties in rank, gap and finish time happen.
+    comp = rng.integers(0, 4, (n, p)).astype(float)
+    comp[rng.random((n, p)) < 0.2] = np.inf
+    comp[np.arange(n), rng.integers(0, p, n)] = rng.integers(0, 4, n)
+    edges = {(int(i), int(j)): float(rng.integers(0, 3))
+             for i in range(n) for j in range(i + 1, n) if rng.random() < 0.3}
+    assert heft(comp, edges) == plain_heft(comp, edges)
+    expected_ranks = upward_ranks(comp, edges)
+    assert np.all(np.isfinite(expected_ranks))
+
+
+def test_partition_dag_is_its_definition_on_real_steps(changing):  # noqa: F811
+    """Against a set-based restatement on the step graphs of a changing
+    contact set: per pair of partitions with a task edge between them, the
+    bytes of the non-scalar data a predecessor writes and its successor
+    reads, keyed in the order of the first such task edge."""
+    from simsched.experiments.simulate import obtain_trace
+    from simsched.policies.heft_policy import partition_dag
+    from simsched.scenario import load_scenario
+    from simsched.workload.graph import step_graph
+
+    trace, _ = obtain_trace(load_scenario(changing))
+    with_bytes = 0
+    for s in range(trace.n_steps):
+        graph = step_graph(trace, s)
+        part = graph.partition
+        expected: dict[tuple[int, int], set] = {}
+        for t1, t2 in graph.edges().tolist():
+            if part[t1] == part[t2]:
+                continue
+            wrote = {d for d, m in graph.accesses(t1) if m.writes}
+            reads = {d for d, m in graph.accesses(t2) if m.reads}
+            expected.setdefault((int(part[t1]), int(part[t2])), set()).update(
+                d for d in wrote & reads if not graph.data_scalar[d])
+        want = {k: float(sum(int(graph.data_nbytes[d]) for d in v)) for k, v in expected.items()}
+        got = partition_dag(graph)
+        assert list(got.items()) == list(want.items())
+        with_bytes += any(v > 0 for v in want.values())
+    assert with_bytes  # the scene's pairs do exchange data

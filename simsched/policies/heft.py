@@ -6,17 +6,28 @@ communication-and-computation path to an exit task), then, in decreasing rank
 order, each task goes to the PU giving it the earliest finish time, allowed to
 fill an idle gap left between tasks already placed there (insertion policy).
 No SimPy; the runtime policy in `heft_policy` replays the result.
+
+A colliding full-size step has ~2,500 partitions and ~10^4 edges on 8 PUs:
+the rank recursion, the topological order and the insertion search are
+compiled loops over arrays (the float operations in the same order as the
+textbook statement, so the schedule is the same to the last bit); only the
+mean communication cost of each distinct edge value, and the transfer time
+of that value between every PU pair, are asked of the caller's function.
 """
 
 from __future__ import annotations
 
-import bisect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from simsched.errors import ScheduleError
+
+try:  # compiled where numba is present; plain Python is the fallback
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a declared dependency
+    njit = None
 
 
 @dataclass(frozen=True)
@@ -29,23 +40,106 @@ class Slot:
     finish: float
 
 
-def _topological(n: int, succ: list[list[int]]) -> list[int]:
+def _topological(n, succ_ptr, succ):
+    """Kahn's order, first-in first-out from the tasks without predecessors
+    in index order; shorter than n when the graph has a cycle."""
     indeg = np.zeros(n, np.int64)
-    for js in succ:
-        for j in js:
-            indeg[j] += 1
-    ready = [i for i in range(n) if indeg[i] == 0]
-    order = []
-    while ready:
-        i = ready.pop(0)
-        order.append(i)
-        for j in succ[i]:
+    for j in succ:
+        indeg[j] += 1
+    order = np.empty(n, np.int64)
+    tail = 0
+    for i in range(n):
+        if indeg[i] == 0:
+            order[tail] = i
+            tail += 1
+    head = 0
+    while head < tail:
+        i = order[head]
+        head += 1
+        for k in range(succ_ptr[i], succ_ptr[i + 1]):
+            j = succ[k]
             indeg[j] -= 1
             if indeg[j] == 0:
-                ready.append(j)
-    if len(order) != n:
-        raise ScheduleError("heft: the task graph has a cycle")
-    return order
+                order[tail] = j
+                tail += 1
+    return order[:tail]
+
+
+def _ranks(order, succ_ptr, succ, succ_kind, mean_w, mean_c):
+    rank = np.zeros(len(mean_w))
+    for k in range(len(order) - 1, -1, -1):
+        i = order[k]
+        tail = 0.0
+        first = True
+        for e in range(succ_ptr[i], succ_ptr[i + 1]):
+            v = mean_c[succ_kind[e]] + rank[succ[e]]
+            if first or v > tail:
+                tail, first = v, False
+        rank[i] = mean_w[i] + tail
+    return rank
+
+
+def _insertion(order, comp, pred_ptr, pred, pred_edge, edge_kind, move):
+    """Each task of ``order`` on the PU of earliest finish (insertion policy).
+
+    move[k, a, b]: seconds to move an edge of kind k from PU a to PU b.
+    Returns (pu, start, finish) per task."""
+    n, p = comp.shape
+    pu = np.full(n, -1, np.int64)
+    start = np.zeros(n)
+    finish = np.zeros(n)
+    busy_s = np.empty((p, n))  # each PU's placed intervals, sorted (start, finish)
+    busy_f = np.empty((p, n))
+    n_busy = np.zeros(p, np.int64)
+    for t in order:
+        best_q, best_s, best_f = -1, 0.0, 0.0
+        for q in range(p):
+            length = comp[t, q]
+            if not np.isfinite(length):
+                continue
+            ready = 0.0
+            first = True
+            for k in range(pred_ptr[t], pred_ptr[t + 1]):
+                i = pred[k]
+                v = finish[i] + move[edge_kind[pred_edge[k]], pu[i], q]
+                if first or v > ready:
+                    ready, first = v, False
+            # Earliest gap: intervals before the first one >= (ready, ready)
+            # but the last cannot bound a gap after ready.
+            m = n_busy[q]
+            lo, hi = 0, m
+            while lo < hi:
+                mid = (lo + hi) // 2
+                s, f = busy_s[q, mid], busy_f[q, mid]
+                if s < ready or (s == ready and f < ready):
+                    lo = mid + 1
+                else:
+                    hi = mid
+            at = ready
+            for k in range(max(lo - 1, 0), m):
+                if at + length <= busy_s[q, k]:
+                    break
+                if busy_f[q, k] > at:
+                    at = busy_f[q, k]
+            end = at + length
+            if best_q < 0 or end < best_f:
+                best_q, best_s, best_f = q, at, end
+        pu[t], start[t], finish[t] = best_q, best_s, best_f
+        m = n_busy[best_q]
+        k = m
+        while k > 0 and (busy_s[best_q, k - 1] > best_s
+                         or (busy_s[best_q, k - 1] == best_s and busy_f[best_q, k - 1] > best_f)):
+            busy_s[best_q, k] = busy_s[best_q, k - 1]
+            busy_f[best_q, k] = busy_f[best_q, k - 1]
+            k -= 1
+        busy_s[best_q, k], busy_f[best_q, k] = best_s, best_f
+        n_busy[best_q] = m + 1
+    return pu, start, finish
+
+
+if njit is not None:
+    _compile = njit(cache=True, boundscheck=False)
+    _topological, _ranks, _insertion = (_compile(f) for f in (_topological, _ranks, _insertion))
 
 
 def _check(comp: np.ndarray, edges: Mapping[tuple[int, int], float]) -> None:
@@ -74,6 +168,68 @@ def _transfer(comm_scale: np.ndarray | None, transfer: Transfer | None, p: int) 
     return lambda c, a, b: float(scale[a, b] * c)
 
 
+def _scale(comm_scale: np.ndarray | None, p: int) -> np.ndarray:
+    if comm_scale is None:
+        return 1.0 - np.eye(p)
+    s = np.asarray(comm_scale, dtype=np.float64)
+    if s.shape != (p, p) or np.any(s < 0) or not np.all(np.isfinite(s)):
+        raise ScheduleError(f"heft: comm_scale must be a finite ({p}, {p}) array >= 0")
+    return s
+
+
+@dataclass
+class _Dag:
+    """The edges as arrays (in the mapping's order), grouped both ways, with
+    each edge's kind: the index of its value among the distinct values."""
+
+    n: int
+    src: np.ndarray
+    dst: np.ndarray
+    values: list[float]  # distinct edge values
+    kind: np.ndarray
+    succ_ptr: np.ndarray
+    succ: np.ndarray
+    succ_edge: np.ndarray
+    pred_ptr: np.ndarray
+    pred: np.ndarray
+    pred_edge: np.ndarray
+    order: np.ndarray  # topological
+
+
+def _dag(n: int, edges: Mapping[tuple[int, int], float]) -> _Dag:
+    m = len(edges)
+    pairs = np.array(list(edges), dtype=np.int64).reshape(m, 2)
+    src, dst = pairs[:, 0].copy(), pairs[:, 1].copy()
+    index: dict[float, int] = {}
+    kind = np.array([index.setdefault(float(c), len(index)) for c in edges.values()],
+                    dtype=np.int64)
+    # Stable sorts keep the mapping's order within each task's list, as
+    # appending to per-task lists in that order would.
+    by_src = np.argsort(src, kind="stable")
+    by_dst = np.argsort(dst, kind="stable")
+    succ_ptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))])
+    pred_ptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=n))])
+    dag = _Dag(n, src, dst, list(index), kind, succ_ptr, dst[by_src], by_src,
+               pred_ptr, src[by_dst], by_dst, np.empty(0, np.int64))
+    dag.order = _topological(n, succ_ptr, dag.succ)
+    if len(dag.order) != n:
+        raise ScheduleError("heft: the task graph has a cycle")
+    return dag
+
+
+def _mean_w(comp: np.ndarray) -> np.ndarray:
+    return np.array([row[np.isfinite(row)].mean() for row in comp])
+
+
+def _ranks_of(comp: np.ndarray, dag: _Dag, move: Transfer) -> np.ndarray:
+    p = comp.shape[1]
+    pairs = [(a, b) for a in range(p) for b in range(p) if a != b]
+    mean_c = np.array([sum(move(c, a, b) for a, b in pairs) / len(pairs) if pairs else 0.0
+                       for c in dag.values], dtype=np.float64)
+    return _ranks(dag.order, dag.succ_ptr, dag.succ, dag.kind[dag.succ_edge], _mean_w(comp),
+                  mean_c)
+
+
 def upward_ranks(
     comp: np.ndarray,
     edges: Mapping[tuple[int, int], float],
@@ -91,43 +247,8 @@ def upward_ranks(
     """
     comp = np.asarray(comp, dtype=np.float64)
     _check(comp, edges)
-    n, p = comp.shape
-    move = _transfer(comm_scale, transfer, p)
-    pairs = [(a, b) for a in range(p) for b in range(p) if a != b]
-
-    def mean_c(c: float) -> float:
-        return sum(move(c, a, b) for a, b in pairs) / len(pairs) if pairs else 0.0
-
-    mean_w = np.array([row[np.isfinite(row)].mean() for row in comp])
-    succ: list[list[int]] = [[] for _ in range(n)]
-    for i, j in edges:
-        succ[i].append(j)
-    rank = np.zeros(n)
-    for i in reversed(_topological(n, succ)):
-        tail = max((mean_c(edges[(i, j)]) + rank[j] for j in succ[i]), default=0.0)
-        rank[i] = mean_w[i] + tail
-    return rank
-
-
-def _scale(comm_scale: np.ndarray | None, p: int) -> np.ndarray:
-    if comm_scale is None:
-        return 1.0 - np.eye(p)
-    s = np.asarray(comm_scale, dtype=np.float64)
-    if s.shape != (p, p) or np.any(s < 0) or not np.all(np.isfinite(s)):
-        raise ScheduleError(f"heft: comm_scale must be a finite ({p}, {p}) array >= 0")
-    return s
-
-
-def _earliest_gap(busy: list[tuple[float, float]], ready: float, length: float) -> float:
-    """Earliest start >= ready of a `length`-long gap in sorted busy intervals."""
-    start = ready
-    # Intervals ending before `ready` cannot bound a gap after it.
-    first = bisect.bisect_left(busy, (ready, ready)) - 1
-    for s, f in busy[max(first, 0):]:
-        if start + length <= s:
-            return start
-        start = max(start, f)
-    return start
+    move = _transfer(comm_scale, transfer, comp.shape[1])
+    return _ranks_of(comp, _dag(comp.shape[0], edges), move)
 
 
 def heft(
@@ -143,41 +264,25 @@ def heft(
     is deterministic.
     """
     comp = np.asarray(comp, dtype=np.float64)
-    ranks = upward_ranks(comp, edges, comm_scale, transfer)
+    _check(comp, edges)
     n, p = comp.shape
     move = _transfer(comm_scale, transfer, p)
-    succ: list[list[int]] = [[] for _ in range(n)]
-    pred: list[list[int]] = [[] for _ in range(n)]
-    for i, j in edges:
-        succ[i].append(j)
-        pred[j].append(i)
-    topo = {t: k for k, t in enumerate(_topological(n, succ))}
+    dag = _dag(n, edges)
+    ranks = _ranks_of(comp, dag, move)
+    topo = np.empty(n, np.int64)
+    topo[dag.order] = np.arange(n)
     # Ranks equal up to rounding (80 - 1e-14 against 80) must tie, or the
     # order would hang on float noise rather than on the topological order.
     tol = 1e-9 * max(float(ranks.max()), 1e-300) if n else 1.0
-    order = sorted(range(n), key=lambda t: (-round(ranks[t] / tol), topo[t]))
-    busy: list[list[tuple[float, float]]] = [[] for _ in range(p)]
-    placed: dict[int, Slot] = {}
-    out = []
-    for t in order:
-        best: Slot | None = None
-        for q in range(p):
-            if not np.isfinite(comp[t, q]):
-                continue
-            ready = max(
-                (placed[i].finish + move(edges[(i, t)], placed[i].pu, q) for i in pred[t]),
-                default=0.0,
-            )
-            start = _earliest_gap(busy[q], ready, comp[t, q])
-            slot = Slot(t, q, float(start), float(start + comp[t, q]))
-            if best is None or slot.finish < best.finish:
-                best = slot
-        assert best is not None  # _check guarantees one finite cost per task
-        placed[t] = best
-        busy[best.pu].append((best.start, best.finish))
-        busy[best.pu].sort()
-        out.append(best)
-    return out
+    order = np.lexsort((topo, -np.round(ranks / tol)))
+    table = np.zeros((max(len(dag.values), 1), p, p))
+    for k, c in enumerate(dag.values):
+        for a in range(p):
+            for b in range(p):
+                table[k, a, b] = move(c, a, b)
+    pu, start, finish = _insertion(order, comp, dag.pred_ptr, dag.pred, dag.pred_edge,
+                                   dag.kind, table)
+    return [Slot(int(t), int(pu[t]), float(start[t]), float(finish[t])) for t in order]
 
 
 def makespan(schedule: list[Slot]) -> float:

@@ -24,18 +24,39 @@ def partition_dag(graph) -> dict[tuple[int, int], float]:
     Bytes are those of the data a predecessor task writes and its successor
     task accesses (reads); an ordering-only edge (write after read) carries 0,
     and so does a host-resident scalar (a CG partial: the runtime never copies
-    it, its readback is part of the writer's time).
+    it, its readback is part of the writer's time).  Keys in the order of
+    their first cross-partition task edge (``graph.edges()`` order).
     """
     edges = graph.edges()
-    part = graph.partition
-    cross = edges[part[edges[:, 0]] != part[edges[:, 1]]]
-    out: dict[tuple[int, int], set[int]] = {}
-    for t1, t2 in cross:
-        w1 = {d for d, m in graph.accesses(int(t1)) if m.writes}
-        r2 = {d for d, m in graph.accesses(int(t2)) if m.reads}
-        out.setdefault((int(part[t1]), int(part[t2])), set()).update(w1 & r2)
-    moved = graph.data_nbytes * ~np.asarray(graph.data_scalar, bool)
-    return {k: float(moved[list(v)].sum()) if v else 0.0 for k, v in out.items()}
+    part = np.asarray(graph.partition, dtype=np.int64)
+    cross = edges[part[edges[:, 0]] != part[edges[:, 1]]].astype(np.int64)
+    if not len(cross):
+        return {}
+    t1, t2 = cross[:, 0], cross[:, 1]
+    n_parts, n_data = graph.n_partitions, max(graph.n_data, 1)
+    pair = part[t1] * n_parts + part[t2]
+    keys, first, which = np.unique(pair, return_index=True, return_inverse=True)
+    # Every datum some write access of t1 names, per edge ...
+    ptr, data, mode = graph.acc_ptr, graph.acc_data.astype(np.int64), graph.acc_mode
+    counts = ptr[t1 + 1] - ptr[t1]
+    edge = np.repeat(np.arange(len(t1)), counts)
+    at = np.repeat(ptr[t1] - np.cumsum(counts) + counts, counts) + np.arange(len(edge))
+    wrote = (mode[at] & 2) != 0
+    edge, d = edge[wrote], data[at][wrote]
+    # ... that a read access of t2 names too.
+    task = np.repeat(np.arange(graph.n_tasks), np.diff(ptr))
+    read = (mode & 1) != 0
+    read_keys = np.unique(task[read] * n_data + data[read])
+    probe = t2[edge] * n_data + d
+    hit = np.searchsorted(read_keys, probe)
+    hit = (hit < len(read_keys)) & (read_keys[np.minimum(hit, len(read_keys) - 1)] == probe)
+    # One datum counts once per partition pair, whatever the edges naming it.
+    shared = np.unique(which[edge[hit]] * n_data + d[hit])
+    moved = graph.data_nbytes.astype(np.int64) * ~np.asarray(graph.data_scalar, bool)
+    total = np.zeros(len(keys), np.int64)  # integers: exact in any order
+    np.add.at(total, shared // n_data, moved[shared % n_data])
+    return {(int(keys[i] // n_parts), int(keys[i] % n_parts)): float(total[i])
+            for i in np.argsort(first, kind="stable").tolist()}
 
 
 class HeftPolicy(Policy):
