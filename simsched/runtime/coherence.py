@@ -32,6 +32,7 @@ class Coherence:
         self.slot: dict[str, int] = {}
         #: mask[slot]: bitmap of the memory nodes with a valid copy.
         self.mask: list[int] = []
+        self._nodes_of: dict[int, tuple[int, ...]] = {}  # bitmap -> its nodes
 
     def slots(self, names: list[str], initial) -> list[int]:
         """Slot of each name, creating unseen ones (valid on the host if initial)."""
@@ -51,8 +52,12 @@ class Coherence:
             self.mask[s] = 1 << HOST
 
     def valid_nodes(self, name: str) -> tuple[int, ...]:
-        m = self.mask[self.slot[name]] if name in self.slot else 0
-        return tuple(n for n in range(self.n_nodes) if m >> n & 1)
+        s = self.slot.get(name)
+        m = 0 if s is None else self.mask[s]
+        nodes = self._nodes_of.get(m)
+        if nodes is None:
+            nodes = self._nodes_of[m] = tuple(n for n in range(self.n_nodes) if m >> n & 1)
+        return nodes
 
     def is_valid(self, slot: int, node: int) -> bool:
         return bool(self.mask[slot] >> node & 1)

@@ -123,6 +123,9 @@ class _Iteration:
         self.pos = [0] * n
         self.heaps: dict[int, list] = {pu.id: [] for pu in engine.pus}
         self.heaps[POOL] = []
+        # Each queue's waiting partitions, ready or not: what a policy's
+        # queue(pu) lists, without a scan of every partition per question.
+        self.waiting: dict[int, set[int]] = {pu: set() for pu in self.heaps}
         self.done = 0
         self.generation = 0
         self.wake = {pu.id: self.env.event() for pu in engine.pus}
@@ -159,10 +162,10 @@ class _Iteration:
             now=lambda: self.env.now)
 
     def _queue(self, pu: int, ready_only: bool) -> list[int]:
-        items = sorted((self.pos[p], p) for p in range(len(self.status))
-                       if self.owner[p] == pu and self.status[p] == _WAITING
-                       and (not ready_only or self.remaining[p] == 0))
-        return [p for _, p in items]
+        if ready_only:
+            return self._ready_of(pu)
+        pos = self.pos
+        return [p for _, p in sorted((pos[p], p) for p in self.waiting[pu])]
 
     def _install(self, queues: dict[int, list[int]]) -> None:
         g, pol = self.graph, self.e.policy
@@ -185,6 +188,7 @@ class _Iteration:
         for p in range(g.n_partitions):
             if p not in seen:  # the shared pool, after every queue
                 self.pos[p] = g.n_partitions + p
+            self.waiting[self.owner[p]].add(p)
         log, it = self.e.log, self.it
         for p in range(g.n_partitions):
             log.add(0.0, it, self.owner[p], "map", p, pol.map_reason(p), self.objs[p])
@@ -261,6 +265,7 @@ class _Iteration:
                 if q not in ready:
                     raise ScheduleError(f"policy {pol.name} stole partition {q}, which is not "
                                         f"among the ready ones {ready}")
+                self.waiting[victim].discard(q)
                 self.owner[q] = pu
                 if victim != POOL:
                     self.steals_ok += 1
@@ -312,6 +317,8 @@ class _Iteration:
             if moved != POOL and not self._can_run(moved, p):
                 raise ScheduleError(f"policy {self.e.policy.name} moved partition "
                                     f"{self.graph.partitions[p].label} to a PU that cannot run it")
+            self.waiting[self.owner[p]].discard(p)
+            self.waiting[moved].add(p)
             self.owner[p] = moved
             self.pos[p] = len(self.status) * 2 + self.generation
             self.e.log.add(self.env.now, self.it, moved, "move", p, "policy on_ready", self.objs[p])
@@ -334,6 +341,7 @@ class _Iteration:
     def _run(self, pu: int, p: int):
         env, plan, pol = self.env, self.plan, self.pol
         t_req = env.now  # nothing below advances the clock before the first yield
+        self.waiting[self.owner[p]].discard(p)
         self.status[p], self.owner[p] = _RUNNING, pu
         self.log_add(t_req, self.it, pu, "start", p, "", self.objs[p])
         pol.partition_started(pu, p, t_req)

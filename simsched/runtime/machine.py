@@ -141,15 +141,28 @@ class Machine:
 
     def route(self, src: int, dst: int) -> tuple[Hop, ...]:
         """The copies that bring a datum from node src to node dst."""
-        if src == dst:
-            return ()
-        if src != HOST and dst != HOST and not self.peer_to_peer:
-            return (self.hop(src, HOST), self.hop(HOST, dst))
-        return (self.hop(src, dst),)
+        # The machine is immutable: each answer is kept (policies such as
+        # dmda ask for every input of every ready partition on every PU).
+        routes = self.__dict__.setdefault("_routes", {})
+        found = routes.get((src, dst))
+        if found is None:
+            if src == dst:
+                found = ()
+            elif src != HOST and dst != HOST and not self.peer_to_peer:
+                found = (self.hop(src, HOST), self.hop(HOST, dst))
+            else:
+                found = (self.hop(src, dst),)
+            routes[(src, dst)] = found
+        return found
 
     def transfer_s(self, nbytes: int, src: int, dst: int) -> float:
         """Seconds to move nbytes from node src to node dst on an idle machine."""
-        return sum(h.seconds(nbytes) for h in self.route(src, dst))
+        seconds = self.__dict__.setdefault("_transfer_s", {})
+        key = (nbytes, src, dst)
+        found = seconds.get(key)
+        if found is None:
+            found = seconds[key] = sum(h.seconds(nbytes) for h in self.route(src, dst))
+        return found
 
     def channels(self) -> list[str]:
         """Every resource name (link directions and p2p ports)."""
