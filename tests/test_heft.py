@@ -100,6 +100,9 @@ def test_comm_scale_zero_between_cpus_removes_the_transfer():
         pytest.param([[1, 1], [1, 1]], {(0, 1): 1, (1, 0): 1}, id="cycle"),
         pytest.param([[np.inf, np.inf]], {}, id="no implementation"),
         pytest.param([[-1.0]], {}, id="negative cost"),
+        pytest.param([[1.0], [1.0]], {(0, 1): 1.0, (1, 0): -2.0}, id="negative transfer"),
+        pytest.param([[1.0], [1.0]], {(0, 1): float("nan")}, id="nan transfer"),
+        pytest.param([[1.0], [1.0]], {(0, 0): 1.0}, id="self edge"),
         pytest.param([[1.0]], {(0, 3): 1}, id="unknown task"),
     ],
 )
@@ -107,6 +110,9 @@ def test_bad_graphs_raise_one_line(comp, edges):
     with pytest.raises(ScheduleError) as err:
         heft(np.array(comp, float), edges)
     assert "\n" not in str(err.value)
+    bad = [e for e, c in edges.items() if e[0] == e[1] or not c >= 0 or max(e) >= len(comp)]
+    if bad:  # the first bad edge is named
+        assert f"edge ({bad[0][0]}, {bad[0][1]})" in str(err.value)
 
 
 def plain_heft(comp, edges):

@@ -12,6 +12,7 @@ iteration gives one partition per object.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from simsched.runtime.machine import Link, Machine
 from simsched.runtime.tasks import Access, GraphBuilder
@@ -162,3 +163,62 @@ def test_decisions_of_iterations_are_the_filtered_log_in_order():
     assert picked == expected and len(picked) == 5
     assert [d.iteration for d in picked] == [1, 1, 2, 3, 3]
     assert log.of_iterations(set()) == []
+
+
+def _log_two_ways(seed: int):
+    """The same decisions logged row by row, and with the map and start rows
+    as blocks placed by position (as the engine logs them)."""
+    from simsched.policies.base import DecisionLog
+
+    rng = np.random.default_rng(seed)
+    plain, blocked = DecisionLog(), DecisionLog()
+    for it in range(int(rng.integers(1, 5))):
+        if rng.random() < 0.5:
+            for log in (plain, blocked):
+                log.add(0.0, it, -1, "repartition", reason="changed")
+        n = int(rng.integers(0, 6))
+        owners, objs = rng.integers(-1, 3, n).tolist(), rng.integers(0, 9, n).tolist()
+        reasons = [f"r{it}.{p}" for p in range(n)]
+        for p in range(n):
+            plain.add(0.0, it, owners[p], "map", p, reasons[p], objs[p])
+        blocked.add_block("map", it, blocked.position(), 0.0, owners, np.arange(n), objs, reasons)
+        starts = []
+        for k in range(int(rng.integers(0, 8))):
+            t = float(k) / 10
+            if rng.random() < 0.5:  # a start, between the explicit rows
+                p, pu = int(rng.integers(0, 9)), int(rng.integers(0, 3))
+                plain.add(t, it, pu, "start", p, "", p % 4)
+                starts.append((blocked.position(), t, pu, p))
+            else:
+                for log in (plain, blocked):
+                    log.add(t, it, 1, "steal", k, "s", k, 0, value=0.5)
+        if starts:
+            at, t, pu, p = zip(*starts, strict=True)
+            blocked.add_block("start", it, list(at), list(t), list(pu), list(p),
+                              [q % 4 for q in p])
+    return plain, blocked
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_blocks_of_rows_read_back_as_the_rows_logged_one_by_one(seed):
+    plain, blocked = _log_two_ways(seed)
+    assert blocked.records == plain.records
+    assert len(blocked) == len(plain)
+    for kind in ("map", "start", "steal", "repartition"):
+        assert blocked.count(kind) == plain.count(kind)
+        assert blocked.count(kind, iteration=1) == plain.count(kind, iteration=1)
+    for keep, kinds in (({0}, set()), ({1, 3}, {"repartition"}), (set(), {"start"})):
+        assert blocked.of_iterations(keep, kinds) == plain.of_iterations(keep, kinds)
+    assert blocked.story(kind="start", pu=1) == plain.story(kind="start", pu=1)
+
+
+def test_a_block_before_rows_already_placed_is_refused():
+    from simsched.policies.base import DecisionLog
+
+    log = DecisionLog()
+    log.add(0.0, 0, 0, "note")
+    log.add_block("start", 0, [1], [0.5], [0], [3], [3])
+    with pytest.raises(ValueError, match="must follow"):
+        log.add_block("start", 0, [0], [0.6], [0], [4], [4])
+    with pytest.raises(ValueError, match="must follow"):
+        log.add_block("start", 1, [2], [0.6], [0], [4], [4])  # beyond the rows logged

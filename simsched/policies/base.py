@@ -88,6 +88,31 @@ class Decision:
     value: float = math.nan
 
 
+@dataclass(frozen=True)
+class _Block:
+    """Rows of one kind and iteration held as columns: the engine's ``map``
+    and ``start`` rows, one per partition and iteration (millions in a
+    colliding run), at a tenth of the memory of a tuple each.  Row k sits
+    just before explicit row ``at[k]`` of the log (after every row logged
+    before it)."""
+
+    kind: str
+    iteration: int
+    at: np.ndarray
+    time_s: np.ndarray
+    pu: np.ndarray
+    partition: np.ndarray
+    obj: np.ndarray
+    reason: str | list[str]
+
+    def rows(self) -> list[tuple]:
+        n = len(self.at)
+        reasons = self.reason if isinstance(self.reason, list) else [self.reason] * n
+        return list(zip(self.time_s.tolist(), [self.iteration] * n, self.pu.tolist(),
+                        [self.kind] * n, self.partition.tolist(), reasons, self.obj.tolist(),
+                        [-1] * n, [math.nan] * n, strict=True))
+
+
 class DecisionLog:
     """Append-only list of :class:`Decision` with the queries a notebook needs."""
 
@@ -95,26 +120,82 @@ class DecisionLog:
         # Raw tuples: the engine logs thousands per iteration; Decision
         # objects are built when someone reads them.
         self._rows: list[tuple] = []
+        self._blocks: list[_Block] = []
+        self._n_block_rows = 0
         self._built: list[Decision] = []
+        self._built_at = (0, 0)  # (rows, blocks) that _built holds
 
     def add(self, time_s: float, iteration: int, pu: int, kind: str, partition: int = -1,
             reason: str = "", obj: int = -1, victim: int = -1, value: float = math.nan) -> None:
         self._rows.append((time_s, iteration, pu, kind, partition, reason, obj, victim, value))
 
+    def position(self) -> int:
+        """Where a row logged now would go among :meth:`add`'s rows; what
+        :meth:`add_block` places its rows by."""
+        return len(self._rows)
+
+    def add_block(self, kind: str, iteration: int, at, time_s, pu, partition, obj,
+                  reason: str | list[str] = "") -> None:
+        """Many rows of one kind and iteration at once (victim -1, value NaN):
+        row k as if :meth:`add` had been called when :meth:`position` was
+        ``at[k]`` (a scalar or one per row, never decreasing, nor below an
+        earlier block's).  ``reason``: one for all, or one per row."""
+        part = np.asarray(partition, dtype=np.int32)
+        n = len(part)
+        if n == 0:
+            return
+        at = np.broadcast_to(np.asarray(at, dtype=np.int64), (n,))
+        last = int(self._blocks[-1].at[-1]) if self._blocks else 0
+        if at[0] < last or np.any(np.diff(at) < 0) or at[-1] > len(self._rows):
+            raise ValueError("decision log: a block's rows must follow every row logged before")
+        if not isinstance(reason, str) and len(reason) != n:
+            raise ValueError("decision log: one reason per row, or one for all")
+        self._blocks.append(_Block(
+            kind, int(iteration), at, np.broadcast_to(np.asarray(time_s, dtype=np.float64), (n,)),
+            np.broadcast_to(np.asarray(pu, dtype=np.int16), (n,)), part,
+            np.broadcast_to(np.asarray(obj, dtype=np.int32), (n,)),
+            reason if isinstance(reason, str) else list(reason)))
+        self._n_block_rows += n
+
+    def _merged(self, rows: list[tuple[int, tuple]], blocks: list[int]) -> list[tuple]:
+        """The given explicit rows ((index, row) pairs, in order) and blocks'
+        rows, in log order."""
+        if not blocks:
+            return [r for _, r in rows]
+        at = np.concatenate([b.at for b in self._blocks]) if self._blocks else np.zeros(0, int)
+        first = np.cumsum([0] + [len(b.at) for b in self._blocks])
+        # Explicit row i follows every block row placed at <= i; block row v
+        # (in creation order) follows v block rows and at[v] explicit ones.
+        index = np.fromiter((i for i, _ in rows), dtype=np.int64, count=len(rows))
+        pos = (index + np.searchsorted(at, index, side="right")).tolist()
+        keyed = list(zip(pos, (r for _, r in rows), strict=True))
+        for k in blocks:
+            b = self._blocks[k]
+            pos = (np.arange(first[k], first[k + 1]) + b.at).tolist()
+            keyed += zip(pos, b.rows(), strict=True)
+        keyed.sort(key=lambda x: x[0])
+        return [r for _, r in keyed]
+
     @property
     def records(self) -> list[Decision]:
         """Every decision, in log order."""
-        if len(self._built) < len(self._rows):
-            self._built += [Decision(*r) for r in self._rows[len(self._built):]]
+        state = (len(self._rows), len(self._blocks))
+        if state != self._built_at:
+            rows = self._merged(list(enumerate(self._rows)), list(range(len(self._blocks))))
+            self._built = [Decision(*r) for r in rows]
+            self._built_at = state
         return self._built
 
     def of_iterations(self, iterations: set[int], kinds: set[str] = frozenset()) -> list[Decision]:
         """The decisions of ``iterations`` and every decision of ``kinds``, in
         log order; only those are built (a colliding run logs millions)."""
-        return [Decision(*r) for r in self._rows if r[1] in iterations or r[3] in kinds]
+        rows = [(i, r) for i, r in enumerate(self._rows) if r[1] in iterations or r[3] in kinds]
+        blocks = [k for k, b in enumerate(self._blocks)
+                  if b.iteration in iterations or b.kind in kinds]
+        return [Decision(*r) for r in self._merged(rows, blocks)]
 
     def __len__(self) -> int:
-        return len(self._rows)
+        return len(self._rows) + self._n_block_rows
 
     def __iter__(self):
         return iter(self.records)
@@ -138,8 +219,10 @@ class DecisionLog:
         return [d for d in self.records if keep(d)]
 
     def count(self, kind: str, iteration: int | None = None) -> int:
-        return sum(1 for r in self._rows
-                   if r[3] == kind and (iteration is None or r[1] == iteration))
+        return (sum(1 for r in self._rows
+                    if r[3] == kind and (iteration is None or r[1] == iteration))
+                + sum(len(b.at) for b in self._blocks
+                      if b.kind == kind and (iteration is None or b.iteration == iteration)))
 
     def to_rows(self) -> list[dict]:
         return [asdict(d) for d in self.records]

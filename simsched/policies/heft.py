@@ -150,11 +150,16 @@ def _check(comp: np.ndarray, edges: Mapping[tuple[int, int], float]) -> None:
     for t in np.flatnonzero(~np.isfinite(comp).any(axis=1)):
         raise ScheduleError(f"heft: task {t} can run on no PU")
     n = comp.shape[0]
-    for (i, j), c in edges.items():
-        if not (0 <= i < n and 0 <= j < n) or i == j:
-            raise ScheduleError(f"heft: edge ({i}, {j}) names no pair of distinct tasks")
-        if not np.isfinite(c) or c < 0:
-            raise ScheduleError(f"heft: edge ({i}, {j}) has communication cost {c}")
+    pairs = np.array(list(edges), dtype=np.int64).reshape(len(edges), 2)
+    values = np.array(list(edges.values()), dtype=np.float64)
+    i, j = pairs[:, 0], pairs[:, 1]
+    bad_pair = (i < 0) | (i >= n) | (j < 0) | (j >= n) | (i == j)
+    bad_value = ~np.isfinite(values) | (values < 0)
+    for k in np.flatnonzero(bad_pair | bad_value)[:1].tolist():  # the first, in edge order
+        a, b = (int(x) for x in pairs[k])
+        if bad_pair[k]:
+            raise ScheduleError(f"heft: edge ({a}, {b}) names no pair of distinct tasks")
+        raise ScheduleError(f"heft: edge ({a}, {b}) has communication cost {values[k]}")
 
 
 #: transfer(edge value, pu_from, pu_to) -> seconds; 0 on one PU.

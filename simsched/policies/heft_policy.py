@@ -86,8 +86,9 @@ class HeftPolicy(Policy):
                 cache[key] = view.transfer_s(int(nbytes), nodes[a], nodes[b])
             return cache[key]
 
-        comp = np.array([[view.cost_s(p.id, q) for p in self.pus]
-                         for q in range(view.graph.n_partitions)]).reshape(-1, len(self.pus))
+        # view.cost_s(pu, q) for every partition q and PU, one column per PU
+        comp = np.stack([np.asarray(view.part_gpu_s if p.kind == "gpu" else view.part_cpu_s,
+                                    dtype=np.float64) for p in self.pus], axis=1)
         sched = heft(comp, partition_dag(view.graph), transfer=move)
         parts = view.graph.partitions
         self._plan = {(parts[s.task].obj, parts[s.task].phase): (s.pu, s.start) for s in sched}

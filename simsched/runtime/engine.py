@@ -143,7 +143,8 @@ class _Iteration:
         self.part_t0 = [np.nan] * n
         self.kind = [pu.kind for pu in engine.pus]
         self.node = [pu.node for pu in engine.pus]
-        self.pol, self.log_add = engine.policy, engine.log.add
+        self.pol, self.log_position = engine.policy, engine.log.position
+        self.starts: list[tuple] = []  # (log position, time, pu, partition): the start rows
         self.objs = [p.obj for p in g.partitions]
         # can_run is asked for every ready partition of every victim a thief tries
         self.runnable = {k: (np.asarray(v) < np.inf).tolist() for k, v in plan.part_s.items()}
@@ -189,9 +190,9 @@ class _Iteration:
             if p not in seen:  # the shared pool, after every queue
                 self.pos[p] = g.n_partitions + p
             self.waiting[self.owner[p]].add(p)
-        log, it = self.e.log, self.it
-        for p in range(g.n_partitions):
-            log.add(0.0, it, self.owner[p], "map", p, pol.map_reason(p), self.objs[p])
+        log = self.e.log
+        log.add_block("map", self.it, log.position(), 0.0, self.owner, np.arange(g.n_partitions),
+                      self.objs, [pol.map_reason(p) for p in range(g.n_partitions)])
         for p in range(g.n_partitions):
             if self.remaining[p] == 0:
                 self._became_ready(p)
@@ -223,10 +224,19 @@ class _Iteration:
         finally:
             if enabled:
                 gc.enable()
+            self._log_starts()
         if self.done < self.graph.n_partitions:
             raise ScheduleError(self._stuck_message())
         pol.end_iteration(view)
         return self._result(step)
+
+    def _log_starts(self) -> None:
+        if self.starts:
+            at, t, pu, p = zip(*self.starts, strict=True)
+            part = np.array(p, dtype=np.int64)
+            self.e.log.add_block("start", self.it, np.array(at), np.array(t), np.array(pu), part,
+                                 np.asarray(self.objs)[part])
+            self.starts = []
 
     def _worker(self, pu: int):
         n = self.graph.n_partitions
@@ -343,7 +353,7 @@ class _Iteration:
         t_req = env.now  # nothing below advances the clock before the first yield
         self.waiting[self.owner[p]].discard(p)
         self.status[p], self.owner[p] = _RUNNING, pu
-        self.log_add(t_req, self.it, pu, "start", p, "", self.objs[p])
+        self.starts.append((self.log_position(), t_req, pu, p))
         pol.partition_started(pu, p, t_req)
         node, mask, slot = self.node[pu], self.mask, self.slot
         need = [(d, t) for d, t in plan.inputs[p] if not mask[slot[d]] >> node & 1]
@@ -512,8 +522,7 @@ class _Iteration:
         """A copy landed: valid on its destination; one transfer record."""
         start, end = ev.value
         self.mask[s] |= 1 << hop.dst
-        self.transfers.append((self.it, self.names[d], self.nbytes[d], hop.src, hop.dst,
-                               hop.channel, start, end, task, p, pu, p in self.stolen))
+        self.transfers.append((d, hop, start, end, task, p, pu, p in self.stolen))
         if then is not None:
             then()
 
@@ -545,11 +554,12 @@ class _Iteration:
     def _result(self, step: int) -> IterationResult:
         makespan = float(self.env.now)
         busy, wait = np.array(self.busy), np.array(self.wait)
+        records = _Records(self.it, self.transfers, self.names, self.graph.data_nbytes)
+        self.transfers = []
         by_channel = dict.fromkeys(self.m.channels(), 0)
-        steal_bytes = 0
-        for tr in self.transfers:
-            by_channel[tr[5]] += tr[2]
-            steal_bytes += tr[2] if tr[11] else 0
+        for channel, nbytes in records.bytes_by_channel().items():
+            by_channel[channel] += nbytes
+        steal_bytes = records.stolen_bytes()
         plan, part = self.plan, self.graph.partition
         task_pu = np.array(self.part_pu, dtype=np.int32)[part]
         on_gpu = task_pu >= self.m.n_cpus
@@ -564,28 +574,63 @@ class _Iteration:
         return IterationResult(
             self.it, step, makespan, plan.critical_path_s, plan.area_bound_s,
             tuple(pu.name for pu in self.e.pus), busy, wait, makespan - busy - wait,
-            driver, by_channel, len(self.transfers), self.steals_tried,
-            self.steals_ok, steal_bytes, task_pu, start, end, _Records(self.transfers),
+            driver, by_channel, len(records), self.steals_tried,
+            self.steals_ok, steal_bytes, task_pu, start, end, records,
             self.graph)
 
 
 class _Records(Sequence):
-    """The iteration's transfer records, built on first use: a step makes
-    ~10^4-10^5 copies and a sweep rarely reads them, while building a frozen
-    record costs more than simulating the copy."""
+    """The iteration's transfer records: a step makes ~10^4-10^5 copies and a
+    sweep reads the records of one or two iterations, so they are held as
+    columns (~40 bytes a copy instead of ~200 as a tuple) and the frozen
+    records built on first use."""
 
-    def __init__(self, rows: list[tuple]) -> None:
-        self._rows: list[tuple] | None = rows
-        self._records: list[TransferRecord] = []
+    def __init__(self, iteration: int, rows: list[tuple], names: list[str],
+                 nbytes: np.ndarray) -> None:
+        # rows: (datum, hop, start, end, task, partition, pu, stolen)
+        self.iteration, self._names = iteration, names
+        hops: dict[int, int] = {}
+        self._hops = []
+        for hop in {id(r[1]): r[1] for r in rows}.values():
+            hops[id(hop)] = len(self._hops)
+            self._hops.append(hop)
+        if rows:
+            d, hop, start, end, task, part, pu, stolen = zip(*rows, strict=True)
+        else:
+            d = hop = start = end = task = part = pu = stolen = ()
+        self._data = np.array(d, dtype=np.int32)
+        self._hop = np.array([hops[id(h)] for h in hop], dtype=np.int16)
+        self._start, self._end = np.array(start, dtype=np.float64), np.array(end, dtype=np.float64)
+        self._task, self._part = np.array(task, dtype=np.int32), np.array(part, dtype=np.int32)
+        self._pu, self._stolen = np.array(pu, dtype=np.int16), np.array(stolen, dtype=bool)
+        self._nbytes = np.asarray(nbytes, dtype=np.int64)[self._data]
+        self._records: list[TransferRecord] | None = None
+
+    def bytes_by_channel(self) -> dict[str, int]:
+        # integers below 2^53: the float sums are exact
+        per_hop = np.bincount(self._hop, weights=self._nbytes, minlength=len(self._hops))
+        out: dict[str, int] = {}
+        for hop, nbytes in zip(self._hops, per_hop.tolist(), strict=True):
+            out[hop.channel] = out.get(hop.channel, 0) + int(nbytes)
+        return out
+
+    def stolen_bytes(self) -> int:
+        return int(self._nbytes[self._stolen].sum())
 
     def _all(self) -> list[TransferRecord]:
-        if self._rows is not None:
-            self._records = [TransferRecord(*row) for row in self._rows]
-            self._rows = None
+        if self._records is None:
+            hops, names = self._hops, self._names
+            self._records = [
+                TransferRecord(self.iteration, names[d], nb, hops[h].src, hops[h].dst,
+                               hops[h].channel, s, e, t, p, pu, st)
+                for d, nb, h, s, e, t, p, pu, st in zip(
+                    self._data.tolist(), self._nbytes.tolist(), self._hop.tolist(),
+                    self._start.tolist(), self._end.tolist(), self._task.tolist(),
+                    self._part.tolist(), self._pu.tolist(), self._stolen.tolist(), strict=True)]
         return self._records
 
     def __len__(self) -> int:
-        return len(self._rows) if self._rows is not None else len(self._records)
+        return len(self._data)
 
     def __getitem__(self, i):
         return self._all()[i]
