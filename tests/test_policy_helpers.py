@@ -178,7 +178,8 @@ def _log_two_ways(seed: int):
                 log.add(0.0, it, -1, "repartition", reason="changed")
         n = int(rng.integers(0, 6))
         owners, objs = rng.integers(-1, 3, n).tolist(), rng.integers(0, 9, n).tolist()
-        reasons = [f"r{it}.{p}" for p in range(n)]
+        shared = f"mapping {it}"  # one string for every partition, as a mapping logs it
+        reasons = [shared] * n if rng.random() < 0.5 else [f"r{it}.{p}" for p in range(n)]
         for p in range(n):
             plain.add(0.0, it, owners[p], "map", p, reasons[p], objs[p])
         blocked.add_block("map", it, blocked.position(), 0.0, owners, np.arange(n), objs, reasons)

@@ -148,8 +148,11 @@ class DecisionLog:
         last = int(self._blocks[-1].at[-1]) if self._blocks else 0
         if at[0] < last or np.any(np.diff(at) < 0) or at[-1] > len(self._rows):
             raise ValueError("decision log: a block's rows must follow every row logged before")
-        if not isinstance(reason, str) and len(reason) != n:
-            raise ValueError("decision log: one reason per row, or one for all")
+        if not isinstance(reason, str):
+            if len(reason) != n:
+                raise ValueError("decision log: one reason per row, or one for all")
+            if all(r is reason[0] for r in reason):  # a mapping's reason shared by all
+                reason = reason[0]
         self._blocks.append(_Block(
             kind, int(iteration), at, np.broadcast_to(np.asarray(time_s, dtype=np.float64), (n,)),
             np.broadcast_to(np.asarray(pu, dtype=np.int16), (n,)), part,
