@@ -24,23 +24,26 @@ class Dmda(Policy):
         self._reason: dict[int, str] = {}
         return {}  # every partition waits in the pool until it is ready
 
-    def _transfers_s(self, pu: int, partition: int) -> float:
-        view, node = self.view, self.pus[pu].node
+    def _transfers_s(self, pu: int, inputs: list[tuple[int, tuple[int, ...]]]) -> float:
+        """inputs: (bytes, nodes holding a valid copy) of each input, in order."""
+        transfer_s, node = self.view.transfer_s, self.pus[pu].node
         total = 0.0
-        for d in view.inputs(partition):
-            valid = view.valid_nodes(d)
+        for nbytes, valid in inputs:
             if valid and node not in valid:
-                nbytes = int(view.graph.data_nbytes[d])
-                total += min(view.transfer_s(nbytes, src, node) for src in valid)
+                total += min(transfer_s(nbytes, src, node) for src in valid)
         return total
 
     def _best(self, partition: int, now: float) -> tuple[int, float, str]:
         best = None
+        view = self.view
+        nbytes = view.graph.data_nbytes
+        # where each input is valid does not depend on the PU asked about
+        inputs = [(int(nbytes[d]), view.valid_nodes(d)) for d in view.inputs(partition)]
         for p in self.pus:
-            if not self.view.can_run(p.id, partition):
+            if not view.can_run(p.id, partition):
                 continue
             start = max(now, self._free_at[p.id])
-            move = self._transfers_s(p.id, partition)
+            move = self._transfers_s(p.id, inputs)
             done = start + move + self.view.cost_s(p.id, partition)
             if best is None or done < best[1]:
                 best = (p.id, done, f"dmda: expected completion {done:.6g} s "
