@@ -103,6 +103,10 @@ def test_comm_scale_zero_between_cpus_removes_the_transfer():
         pytest.param([[1.0], [1.0]], {(0, 1): 1.0, (1, 0): -2.0}, id="negative transfer"),
         pytest.param([[1.0], [1.0]], {(0, 1): float("nan")}, id="nan transfer"),
         pytest.param([[1.0], [1.0]], {(0, 0): 1.0}, id="self edge"),
+        pytest.param([[1.0], [1.0]], {(0, 1): -1.0, (5, 0): 1.0}, id="bad value, then pair"),
+        pytest.param([[1.0], [1.0]], {(5, 0): 1.0, (0, 1): -1.0}, id="bad pair, then value"),
+        pytest.param([[1.0], [1.0]], {(-1, 0): 1.0}, id="negative task"),
+        pytest.param([[1.0], [1.0]], {(0.5, 1): 1.0}, id="float task"),
         pytest.param([[1.0]], {(0, 3): 1}, id="unknown task"),
     ],
 )
@@ -110,12 +114,13 @@ def test_bad_graphs_raise_one_line(comp, edges):
     with pytest.raises(ScheduleError) as err:
         heft(np.array(comp, float), edges)
     assert "\n" not in str(err.value)
-    bad = [e for e, c in edges.items() if e[0] == e[1] or not c >= 0 or max(e) >= len(comp)]
+    bad = [e for e, c in edges.items() if e[0] == e[1] or not c >= 0 or max(e) >= len(comp)
+           or min(e) < 0 or not all(isinstance(x, int) for x in e)]
     if bad:  # the first bad edge is named
         assert f"edge ({bad[0][0]}, {bad[0][1]})" in str(err.value)
 
 
-def plain_heft(comp, edges):
+def plain_heft(comp, edges, transfer=None):
     """The textbook statement, as plainly as possible: recursive ranks, a
     full scan of each PU's intervals for the earliest gap."""
     n, p = comp.shape
@@ -125,7 +130,7 @@ def plain_heft(comp, edges):
     scale = 1.0 - np.eye(p)
 
     def move(c, a, b):
-        return float(scale[a, b] * c)
+        return transfer(c, a, b) if transfer else float(scale[a, b] * c)
 
     indeg = {j: len(pred[j]) for j in range(n)}
     ready, topo = [i for i in range(n) if indeg[i] == 0], []
@@ -142,7 +147,7 @@ def plain_heft(comp, edges):
         rank[i] = row.mean() + max(
             ((sum(move(edges[(i, j)], a, b) for a, b in pairs) / len(pairs) if pairs else 0.0)
              + rank[j] for j in succ[i]), default=0.0)
-    tol = 1e-9 * max(max(rank.values()), 1e-300)
+    tol = 1e-9 * max(max(rank.values()), 1e-300) if rank else 1.0
     order = sorted(range(n), key=lambda t: (-round(rank[t] / tol), topo.index(t)))
     busy = {q: [] for q in range(p)}
     where: dict[int, Slot] = {}
@@ -175,8 +180,33 @@ def test_heft_is_the_textbook_statement_on_random_dags(n, p, seed):
     edges = {(int(i), int(j)): float(rng.integers(0, 3))
              for i in range(n) for j in range(i + 1, n) if rng.random() < 0.3}
     assert heft(comp, edges) == plain_heft(comp, edges)
-    expected_ranks = upward_ranks(comp, edges)
-    assert np.all(np.isfinite(expected_ranks))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 14), st.integers(1, 4), st.integers(0, 2**32 - 1))
+def test_heft_with_a_transfer_function_is_the_textbook_statement(n, p, seed):
+    # Real-valued costs, a PU-pair dependent transfer (as HeftPolicy's machine
+    # transfer times are), the edges in no particular order.
+    rng = np.random.default_rng(seed)
+    comp = rng.random((n, p)) * 3
+    comp[rng.random((n, p)) < 0.2] = np.inf
+    if n:
+        comp[np.arange(n), rng.integers(0, p, n)] = rng.random(n)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n) if rng.random() < 0.3]
+    edges = {(int(i), int(j)): float(rng.choice([0.0, 0.5, 1.7]))
+             for i, j in (pairs[k] for k in rng.permutation(len(pairs)))}
+    speed = 1 + rng.random((p, p))
+
+    def transfer(c, a, b):
+        return 0.0 if a == b else c * float(speed[a, b])
+
+    assert heft(comp, edges, transfer=transfer) == plain_heft(comp, edges, transfer)
+
+
+def test_a_transfer_that_is_not_finite_is_refused():
+    with pytest.raises(ScheduleError, match="not finite"):
+        heft(np.ones((3, 2)), {(0, 1): 1.0, (1, 2): 0.0},
+             transfer=lambda c, a, b: 0.0 if a == b else (np.inf if c else 0.0))
 
 
 def test_partition_dag_is_its_definition_on_real_steps(changing):  # noqa: F811
@@ -207,3 +237,25 @@ def test_partition_dag_is_its_definition_on_real_steps(changing):  # noqa: F811
         assert list(got.items()) == list(want.items())
         with_bytes += any(v > 0 for v in want.values())
     assert with_bytes  # the scene's pairs do exchange data
+
+
+def test_partition_dag_of_graphs_without_reads_or_cross_edges():
+    from simsched.policies.heft_policy import partition_dag
+    from simsched.runtime.tasks import Access, GraphBuilder
+
+    b = GraphBuilder()  # two writers of one datum: an ordering edge, no bytes read
+    d = b.data("x", 800)
+    p0, p1 = b.partition(0), b.partition(1)
+    b.task("init", 1, [(d, Access.WRITE)], p0)
+    b.task("init", 1, [(d, Access.WRITE)], p1)
+    assert partition_dag(b.build()) == {(0, 1): 0.0}
+    b = GraphBuilder()  # one partition: no edge between partitions
+    d = b.data("x", 800)
+    p0 = b.partition(0)
+    b.task("a", 1, [(d, Access.WRITE)], p0)
+    b.task("b", 1, [(d, Access.READ)], p0)
+    assert partition_dag(b.build()) == {}
+
+
+def test_heft_of_no_task():
+    assert heft(np.zeros((0, 2)), {}) == []

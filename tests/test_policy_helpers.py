@@ -223,3 +223,40 @@ def test_a_block_before_rows_already_placed_is_refused():
         log.add_block("start", 0, [0], [0.6], [0], [4], [4])
     with pytest.raises(ValueError, match="must follow"):
         log.add_block("start", 1, [2], [0.6], [0], [4], [4])  # beyond the rows logged
+
+
+def test_a_log_with_blocks_reads_plain_values_and_survives_csv_and_pickling(tmp_path):
+    import pickle
+
+    plain, blocked = _log_two_ways(7)
+    seen = list(blocked.records)  # read, then log more: the next read has it all
+    for log in (plain, blocked):
+        log.add(9.0, 9, 0, "note", reason="late")
+    blocked.add_block("start", 9, blocked.position(), np.array([9.5]), np.array([2], np.int64),
+                      np.array([4]), np.array([1]))
+    plain.add(9.5, 9, 2, "start", 4, "", 1)
+    assert len(blocked.records) == len(seen) + 2 and blocked.records == plain.records
+    for d in blocked.records:  # plain Python values, as add() stores them (JSON, CSV)
+        assert [type(getattr(d, f)) for f in ("time_s", "iteration", "pu", "kind",
+                                               "partition", "reason", "obj", "victim",
+                                               "value")] == [float, int, int, str, int, str,
+                                                             int, int, float]
+    plain.to_csv(tmp_path / "plain.csv")
+    blocked.to_csv(tmp_path / "blocked.csv")
+    assert (tmp_path / "plain.csv").read_text() == (tmp_path / "blocked.csv").read_text()
+    again = pickle.loads(pickle.dumps(blocked))
+    # (NaN values: compared by their text, an unpickled NaN is another object)
+    assert [repr(d) for d in again.records] == [repr(d) for d in plain.records]
+    assert len(again) == len(plain)
+
+
+def test_a_block_owns_its_columns():
+    from simsched.policies.base import DecisionLog
+
+    log = DecisionLog()
+    parts, pus = np.array([1, 2], np.int32), np.array([0, 1], np.int16)
+    log.add_block("map", 0, 0, 0.0, pus, parts, [5, 6], np.array(["a", "b"]))
+    parts[:] = 7
+    pus[:] = 3
+    assert [(d.partition, d.pu, d.reason) for d in log.records] == [(1, 0, "a"), (2, 1, "b")]
+    assert all(type(d.reason) is str for d in log.records)

@@ -103,3 +103,79 @@ def test_priority_on_one_kind_of_pu_runs_and_says_so():
     assert any("nothing to separate" in r for r in notes)
     assert eng.log.count("threshold") == 0
     assert all(r.makespan_s > 0 for r in results)
+
+
+class _Probe:
+    """Mixed into a policy: asks view.queue / view.ready of every PU and the
+    pool in every callback (where the engine's answer must be its definition)."""
+
+    def _ask(self):
+        view = getattr(self, "view", None)
+        if view is not None:
+            for pu in [p.id for p in self.pus] + [-1, 99]:  # 99: no such PU
+                view.queue(pu)
+                view.ready(pu)
+
+    def graph_changed(self, view):
+        self.view = view
+        self._ask()
+        return super().graph_changed(view)
+
+    def start_iteration(self, view):
+        self.view = view
+        self._ask()
+        return super().start_iteration(view)
+
+    def on_ready(self, partition, now):
+        self._ask()
+        return super().on_ready(partition, now)
+
+    def partition_started(self, pu, partition, now):
+        self._ask()
+        return super().partition_started(pu, partition, now)
+
+    def partition_finished(self, pu, partition, now, duration_s):
+        self._ask()
+        return super().partition_finished(pu, partition, now, duration_s)
+
+    def choose_steal(self, thief, victim, ready, now):
+        self._ask()
+        return super().choose_steal(thief, victim, ready, now)
+
+
+@pytest.mark.parametrize("policy", ["work_stealing", "dmda", "heteroprio", "greedy",
+                                    "priority_stealing", "round_robin"])
+def test_queue_and_ready_are_their_definition_in_every_callback(policy, monkeypatch):
+    """view.queue(pu): the waiting partitions ``pu`` owns, in queue order;
+    view.ready(pu): those whose inputs are all produced -- checked against a
+    scan of every partition on each question, for the engine's policies and
+    for each one asking in every callback."""
+    from simsched.runtime import engine as engine_module
+
+    real = engine_module._Iteration._queue
+    asked = []
+
+    def checked(self, pu, ready_only):
+        got = real(self, pu, ready_only)
+        want = [p for _, p in sorted(
+            (self.pos[p], p) for p in range(len(self.status))
+            if self.owner[p] == pu and self.status[p] == engine_module._WAITING
+            and (not ready_only or self.remaining[p] == 0))]
+        assert got == want, (pu, ready_only)
+        asked.append(bool(got))
+        return got
+
+    monkeypatch.setattr(engine_module._Iteration, "_queue", checked)
+    rng = np.random.default_rng(5)
+    graphs = [scene_graph(rng.integers(100, 3000, 6).tolist(), c, 2, step=k)
+              for k, c in enumerate([[(0, 1), (2, 3)], [(0, 1), (1, 2), (4, 5)]])]
+    options = {"warmup_iterations": 1} if "priority" in policy else {}
+    for machine in (gtx295_like(2, 3), gtx295_like(0, 2)):
+        for probing in (False, True):
+            pol = make_policy(policy, **options)
+            if probing:
+                pol.__class__ = type("Probing", (_Probe, type(pol)), {})
+            eng = Engine(machine, pol, AffineCosts(), np.random.default_rng(1))
+            for g in graphs:
+                eng.run_iteration(g)
+    assert any(asked)  # non-empty answers were checked too

@@ -140,24 +140,28 @@ class DecisionLog:
         row k as if :meth:`add` had been called when :meth:`position` was
         ``at[k]`` (a scalar or one per row, never decreasing, nor below an
         earlier block's).  ``reason``: one for all, or one per row."""
-        part = np.asarray(partition, dtype=np.int32)
+        part = np.array(partition, dtype=np.int32)  # copies: the log owns its columns
         n = len(part)
         if n == 0:
             return
-        at = np.broadcast_to(np.asarray(at, dtype=np.int64), (n,))
+
+        def column(values, dtype) -> np.ndarray:  # a copy; one value for all stays one
+            return np.broadcast_to(np.array(values, dtype=dtype), (n,))
+
+        at = column(at, np.int64)
         last = int(self._blocks[-1].at[-1]) if self._blocks else 0
         if at[0] < last or np.any(np.diff(at) < 0) or at[-1] > len(self._rows):
             raise ValueError("decision log: a block's rows must follow every row logged before")
-        if not isinstance(reason, str):
-            if len(reason) != n:
-                raise ValueError("decision log: one reason per row, or one for all")
-            if all(r is reason[0] for r in reason):  # a mapping's reason shared by all
-                reason = reason[0]
-        self._blocks.append(_Block(
-            kind, int(iteration), at, np.broadcast_to(np.asarray(time_s, dtype=np.float64), (n,)),
-            np.broadcast_to(np.asarray(pu, dtype=np.int16), (n,)), part,
-            np.broadcast_to(np.asarray(obj, dtype=np.int32), (n,)),
-            reason if isinstance(reason, str) else list(reason)))
+        if isinstance(reason, str):
+            reason = str(reason)
+        elif len(reason) != n:
+            raise ValueError("decision log: one reason per row, or one for all")
+        elif all(r is reason[0] for r in reason):  # a mapping's reason shared by all
+            reason = str(reason[0])
+        else:
+            reason = [str(r) for r in reason]
+        self._blocks.append(_Block(str(kind), int(iteration), at, column(time_s, np.float64),
+                                   column(pu, np.int16), part, column(obj, np.int32), reason))
         self._n_block_rows += n
 
     def _merged(self, rows: list[tuple[int, tuple]], blocks: list[int]) -> list[tuple]:

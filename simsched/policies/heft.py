@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from numbers import Integral
 
 import numpy as np
 
@@ -150,16 +151,20 @@ def _check(comp: np.ndarray, edges: Mapping[tuple[int, int], float]) -> None:
     for t in np.flatnonzero(~np.isfinite(comp).any(axis=1)):
         raise ScheduleError(f"heft: task {t} can run on no PU")
     n = comp.shape[0]
-    pairs = np.array(list(edges), dtype=np.int64).reshape(len(edges), 2)
+    # The first bad edge in the mapping's order: a pair that is not two
+    # distinct task indices, or a cost that is not a finite number >= 0.
+    bad_pair = next((k for k, (i, j) in enumerate(edges)
+                     if not (isinstance(i, Integral) and isinstance(j, Integral)
+                             and 0 <= i < n and 0 <= j < n and i != j)), len(edges))
     values = np.array(list(edges.values()), dtype=np.float64)
-    i, j = pairs[:, 0], pairs[:, 1]
-    bad_pair = (i < 0) | (i >= n) | (j < 0) | (j >= n) | (i == j)
-    bad_value = ~np.isfinite(values) | (values < 0)
-    for k in np.flatnonzero(bad_pair | bad_value)[:1].tolist():  # the first, in edge order
-        a, b = (int(x) for x in pairs[k])
-        if bad_pair[k]:
-            raise ScheduleError(f"heft: edge ({a}, {b}) names no pair of distinct tasks")
-        raise ScheduleError(f"heft: edge ({a}, {b}) has communication cost {values[k]}")
+    bad = np.flatnonzero(~np.isfinite(values) | (values < 0))
+    bad_value = int(bad[0]) if len(bad) else len(edges)
+    if min(bad_pair, bad_value) < len(edges):
+        k = min(bad_pair, bad_value)
+        (i, j), c = list(edges.items())[k]
+        if k == bad_pair:
+            raise ScheduleError(f"heft: edge ({i}, {j}) names no pair of distinct tasks")
+        raise ScheduleError(f"heft: edge ({i}, {j}) has communication cost {c}")
 
 
 #: transfer(edge value, pu_from, pu_to) -> seconds; 0 on one PU.
@@ -274,6 +279,9 @@ def heft(
     move = _transfer(comm_scale, transfer, p)
     dag = _dag(n, edges)
     ranks = _ranks_of(comp, dag, move)
+    if not np.all(np.isfinite(ranks)):
+        raise ScheduleError("heft: a communication cost is not finite (the transfer function "
+                            "returned inf or NaN)")
     topo = np.empty(n, np.int64)
     topo[dag.order] = np.arange(n)
     # Ranks equal up to rounding (80 - 1e-14 against 80) must tie, or the

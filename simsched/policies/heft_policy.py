@@ -49,7 +49,8 @@ def partition_dag(graph) -> dict[tuple[int, int], float]:
     read_keys = np.unique(task[read] * n_data + data[read])
     probe = t2[edge] * n_data + d
     hit = np.searchsorted(read_keys, probe)
-    hit = (hit < len(read_keys)) & (read_keys[np.minimum(hit, len(read_keys) - 1)] == probe)
+    hit = (hit < len(read_keys)) & (read_keys[np.minimum(hit, max(len(read_keys) - 1, 0))]
+                                    == probe) if len(read_keys) else np.zeros(len(probe), bool)
     # One datum counts once per partition pair, whatever the edges naming it.
     shared = np.unique(which[edge[hit]] * n_data + d[hit])
     moved = graph.data_nbytes.astype(np.int64) * ~np.asarray(graph.data_scalar, bool)

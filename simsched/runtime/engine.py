@@ -123,9 +123,14 @@ class _Iteration:
         self.pos = [0] * n
         self.heaps: dict[int, list] = {pu.id: [] for pu in engine.pus}
         self.heaps[POOL] = []
-        # Each queue's waiting partitions, ready or not: what a policy's
-        # queue(pu) lists, without a scan of every partition per question.
+        # Each queue's waiting partitions, ready or not (all in the pool until
+        # the policy's queues are installed): what a policy's queue(pu) lists,
+        # without a scan of every partition per question; and the ready ones
+        # not yet in their queue's heap (announced to the policy's on_ready,
+        # or, before and during the installation, not yet announced).
         self.waiting: dict[int, set[int]] = {pu: set() for pu in self.heaps}
+        self.waiting[POOL].update(range(n))
+        self.unheaped = {p for p in range(n) if self.remaining[p] == 0}
         self.done = 0
         self.generation = 0
         self.wake = {pu.id: self.env.event() for pu in engine.pus}
@@ -163,10 +168,20 @@ class _Iteration:
             now=lambda: self.env.now)
 
     def _queue(self, pu: int, ready_only: bool) -> list[int]:
-        if ready_only:
-            return self._ready_of(pu)
+        """The waiting partitions owned by ``pu`` (the ready ones only), in
+        queue order: those of the heap and the ready ones not yet pushed."""
+        if pu not in self.heaps:
+            return []
         pos = self.pos
-        return [p for _, p in sorted((pos[p], p) for p in self.waiting[pu])]
+        if not ready_only:
+            return [p for _, p in sorted((pos[p], p) for p in self.waiting[pu])]
+        ready = self._ready_of(pu)
+        if self.unheaped:
+            own, status = self.owner, self.status
+            extra = [p for p in self.unheaped if own[p] == pu and status[p] == _WAITING]
+            if extra:
+                return [p for _, p in sorted([(pos[p], p) for p in ready + extra])]
+        return ready
 
     def _install(self, queues: dict[int, list[int]]) -> None:
         g, pol = self.graph, self.e.policy
@@ -189,10 +204,13 @@ class _Iteration:
         for p in range(g.n_partitions):
             if p not in seen:  # the shared pool, after every queue
                 self.pos[p] = g.n_partitions + p
-            self.waiting[self.owner[p]].add(p)
+            if self.owner[p] != POOL:
+                self.waiting[POOL].discard(p)
+                self.waiting[self.owner[p]].add(p)
         log = self.e.log
+        reasons = [pol.map_reason(p) for p in range(g.n_partitions)]  # (may log rows first)
         log.add_block("map", self.it, log.position(), 0.0, self.owner, np.arange(g.n_partitions),
-                      self.objs, [pol.map_reason(p) for p in range(g.n_partitions)])
+                      self.objs, reasons)
         for p in range(g.n_partitions):
             if self.remaining[p] == 0:
                 self._became_ready(p)
@@ -333,6 +351,7 @@ class _Iteration:
             self.pos[p] = len(self.status) * 2 + self.generation
             self.e.log.add(self.env.now, self.it, moved, "move", p, "policy on_ready", self.objs[p])
         heapq.heappush(self.heaps[self.owner[p]], (self.pos[p], p))
+        self.unheaped.discard(p)
         self._signal(self.owner[p])
 
     def _produced(self, bundle: int, _event=None) -> None:
@@ -346,6 +365,7 @@ class _Iteration:
             for q in self.plan.group_members[bundle]:
                 rem[q] -= 1
                 if rem[q] == 0:
+                    self.unheaped.add(q)
                     self._became_ready(q)
 
     def _run(self, pu: int, p: int):
