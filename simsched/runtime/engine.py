@@ -25,6 +25,7 @@ import gc
 import heapq
 from collections.abc import Iterable, Sequence
 from functools import partial
+from operator import itemgetter
 
 import numpy as np
 import simpy
@@ -249,11 +250,14 @@ class _Iteration:
         return self._result(step)
 
     def _log_starts(self) -> None:
-        if self.starts:
-            at, t, pu, p = zip(*self.starts, strict=True)
-            part = np.array(p, dtype=np.int64)
-            self.e.log.add_block("start", self.it, np.array(at), np.array(t), np.array(pu), part,
-                                 np.asarray(self.objs)[part])
+        rows, n = self.starts, len(self.starts)
+        if n:
+            def column(k: int, dtype) -> np.ndarray:  # (zip(*rows) is slow for long lists)
+                return np.fromiter(map(itemgetter(k), rows), dtype=dtype, count=n)
+
+            part = column(3, np.int64)
+            self.e.log.add_block("start", self.it, column(0, np.int64), column(1, np.float64),
+                                 column(2, np.int64), part, np.asarray(self.objs)[part])
             self.starts = []
 
     def _worker(self, pu: int):
@@ -609,20 +613,20 @@ class _Records(Sequence):
                  nbytes: np.ndarray) -> None:
         # rows: (datum, hop, start, end, task, partition, pu, stolen)
         self.iteration, self._names = iteration, names
-        hops: dict[int, int] = {}
-        self._hops = []
-        for hop in {id(r[1]): r[1] for r in rows}.values():
-            hops[id(hop)] = len(self._hops)
-            self._hops.append(hop)
-        if rows:
-            d, hop, start, end, task, part, pu, stolen = zip(*rows, strict=True)
-        else:
-            d = hop = start = end = task = part = pu = stolen = ()
-        self._data = np.array(d, dtype=np.int32)
-        self._hop = np.array([hops[id(h)] for h in hop], dtype=np.int16)
-        self._start, self._end = np.array(start, dtype=np.float64), np.array(end, dtype=np.float64)
-        self._task, self._part = np.array(task, dtype=np.int32), np.array(part, dtype=np.int32)
-        self._pu, self._stolen = np.array(pu, dtype=np.int16), np.array(stolen, dtype=bool)
+        n = len(rows)
+
+        def column(k: int, dtype) -> np.ndarray:  # (zip(*rows) is slow for long lists)
+            return np.fromiter(map(itemgetter(k), rows), dtype=dtype, count=n)
+
+        # The few distinct hops (shared objects of the machine's routes), by identity.
+        ids = np.fromiter(map(id, map(itemgetter(1), rows)), dtype=np.int64, count=n)
+        _, first, which = np.unique(ids, return_index=True, return_inverse=True)
+        self._hops = [rows[i][1] for i in first.tolist()]
+        self._hop = which.astype(np.int16).reshape(-1)
+        self._data = column(0, np.int32)
+        self._start, self._end = column(2, np.float64), column(3, np.float64)
+        self._task, self._part = column(4, np.int32), column(5, np.int32)
+        self._pu, self._stolen = column(6, np.int16), column(7, bool)
         self._nbytes = np.asarray(nbytes, dtype=np.int64)[self._data]
         self._records: list[TransferRecord] | None = None
 
