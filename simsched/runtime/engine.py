@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import gc
 import heapq
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from functools import partial
 from operator import itemgetter
 
@@ -36,7 +36,8 @@ from simsched.policies.base import POOL, DecisionLog, IterationView, Policy
 from simsched.runtime.coherence import Coherence
 from simsched.runtime.machine import HOST, Machine
 from simsched.runtime.plan import GraphPlan, build_plan
-from simsched.runtime.records import IterationResult, RunResult, TransferRecord
+from simsched.runtime.records import IterationResult, RunResult
+from simsched.runtime.transfers import TransferColumns
 
 _WAITING, _RUNNING, _DONE = 0, 1, 2
 
@@ -124,11 +125,9 @@ class _Iteration:
         self.pos = [0] * n
         self.heaps: dict[int, list] = {pu.id: [] for pu in engine.pus}
         self.heaps[POOL] = []
-        # Each queue's waiting partitions, ready or not (all in the pool until
-        # the policy's queues are installed): what a policy's queue(pu) lists,
-        # without a scan of every partition per question; and the ready ones
-        # not yet in their queue's heap (announced to the policy's on_ready,
-        # or, before and during the installation, not yet announced).
+        # Each queue's waiting partitions (all in the pool until the queues are
+        # installed), and the ready ones not yet in a heap (being announced to
+        # on_ready, or not yet): view.queue / view.ready without a full scan.
         self.waiting: dict[int, set[int]] = {pu: set() for pu in self.heaps}
         self.waiting[POOL].update(range(n))
         self.unheaped = {p for p in range(n) if self.remaining[p] == 0}
@@ -138,7 +137,7 @@ class _Iteration:
         self.sleeping: dict[int, bool] = {}  # pu -> woken by any change (True) / own only
         self.inflight: dict[tuple[int, int], simpy.Event] = {}
         self.stolen: set[int] = set()
-        self.transfers: list[tuple] = []  # TransferRecord fields, built at the end
+        self.transfers: list[tuple] = []  # one row per copy (runtime.transfers)
         self.steals_tried = self.steals_ok = 0
         n_pus = len(engine.pus)
         self.busy = [0.0] * n_pus
@@ -254,7 +253,6 @@ class _Iteration:
         if n:
             def column(k: int, dtype) -> np.ndarray:  # (zip(*rows) is slow for long lists)
                 return np.fromiter(map(itemgetter(k), rows), dtype=dtype, count=n)
-
             part = column(3, np.int64)
             self.e.log.add_block("start", self.it, column(0, np.int64), column(1, np.float64),
                                  column(2, np.int64), part, np.asarray(self.objs)[part])
@@ -578,7 +576,7 @@ class _Iteration:
     def _result(self, step: int) -> IterationResult:
         makespan = float(self.env.now)
         busy, wait = np.array(self.busy), np.array(self.wait)
-        records = _Records(self.it, self.transfers, self.names, self.graph.data_nbytes)
+        records = TransferColumns(self.it, self.transfers, self.names, self.graph.data_nbytes)
         self.transfers = []
         by_channel = dict.fromkeys(self.m.channels(), 0)
         for channel, nbytes in records.bytes_by_channel().items():
@@ -590,8 +588,7 @@ class _Iteration:
         offset = np.where(on_gpu, plan.offset["gpu"], plan.offset["cpu"])
         part_t0 = np.array(self.part_t0)
         start = part_t0[part] + offset
-        # The same sums the SimPy timeouts used, so a task starts exactly when
-        # its predecessor in the partition ends.
+        # The SimPy timeouts' sums: a task starts exactly when its predecessor ends.
         end = part_t0[part] + np.where(on_gpu, plan.offset_end["gpu"], plan.offset_end["cpu"])
         driver = np.bincount(task_pu[on_gpu] - self.m.n_cpus, weights=plan.launch_s[on_gpu],
                              minlength=self.m.n_gpus)
@@ -601,69 +598,3 @@ class _Iteration:
             driver, by_channel, len(records), self.steals_tried,
             self.steals_ok, steal_bytes, task_pu, start, end, records,
             self.graph)
-
-
-class _Records(Sequence):
-    """The iteration's transfer records: a step makes ~10^4-10^5 copies and a
-    sweep reads the records of one or two iterations, so they are held as
-    columns (~40 bytes a copy instead of ~200 as a tuple) and the frozen
-    records built on first use."""
-
-    def __init__(self, iteration: int, rows: list[tuple], names: list[str],
-                 nbytes: np.ndarray) -> None:
-        # rows: (datum, hop, start, end, task, partition, pu, stolen)
-        self.iteration, self._names = iteration, names
-        n = len(rows)
-
-        def column(k: int, dtype) -> np.ndarray:  # (zip(*rows) is slow for long lists)
-            return np.fromiter(map(itemgetter(k), rows), dtype=dtype, count=n)
-
-        # The few distinct hops (shared objects of the machine's routes), by identity.
-        ids = np.fromiter(map(id, map(itemgetter(1), rows)), dtype=np.int64, count=n)
-        _, first, which = np.unique(ids, return_index=True, return_inverse=True)
-        self._hops = [rows[i][1] for i in first.tolist()]
-        self._hop = which.astype(np.int16).reshape(-1)
-        self._data = column(0, np.int32)
-        self._start, self._end = column(2, np.float64), column(3, np.float64)
-        self._task, self._part = column(4, np.int32), column(5, np.int32)
-        self._pu, self._stolen = column(6, np.int16), column(7, bool)
-        self._nbytes = np.asarray(nbytes, dtype=np.int64)[self._data]
-        self._records: list[TransferRecord] | None = None
-
-    def bytes_by_channel(self) -> dict[str, int]:
-        # integers below 2^53: the float sums are exact
-        per_hop = np.bincount(self._hop, weights=self._nbytes, minlength=len(self._hops))
-        out: dict[str, int] = {}
-        for hop, nbytes in zip(self._hops, per_hop.tolist(), strict=True):
-            out[hop.channel] = out.get(hop.channel, 0) + int(nbytes)
-        return out
-
-    def stolen_bytes(self) -> int:
-        return int(self._nbytes[self._stolen].sum())
-
-    def _all(self) -> list[TransferRecord]:
-        if self._records is None:
-            hops, names = self._hops, self._names
-            self._records = [
-                TransferRecord(self.iteration, names[d], nb, hops[h].src, hops[h].dst,
-                               hops[h].channel, s, e, t, p, pu, st)
-                for d, nb, h, s, e, t, p, pu, st in zip(
-                    self._data.tolist(), self._nbytes.tolist(), self._hop.tolist(),
-                    self._start.tolist(), self._end.tolist(), self._task.tolist(),
-                    self._part.tolist(), self._pu.tolist(), self._stolen.tolist(), strict=True)]
-        return self._records
-
-    def __len__(self) -> int:
-        return len(self._data)
-
-    def __getitem__(self, i):
-        return self._all()[i]
-
-    def __iter__(self):
-        return iter(self._all())
-
-    def __eq__(self, other) -> bool:
-        return list(self) == list(other)
-
-    def __repr__(self) -> str:
-        return repr(self._all())
