@@ -169,7 +169,7 @@ class DecisionLog:
         rows, in log order."""
         if not blocks:
             return [r for _, r in rows]
-        at = np.concatenate([b.at for b in self._blocks]) if self._blocks else np.zeros(0, int)
+        at = np.concatenate([b.at for b in self._blocks])
         first = np.cumsum([0] + [len(b.at) for b in self._blocks])
         # Explicit row i follows every block row placed at <= i; block row v
         # (in creation order) follows v block rows and at[v] explicit ones.

@@ -189,12 +189,9 @@ def _scale(comm_scale: np.ndarray | None, p: int) -> np.ndarray:
 
 @dataclass
 class _Dag:
-    """The edges as arrays (in the mapping's order), grouped both ways, with
-    each edge's kind: the index of its value among the distinct values."""
+    """The edges grouped both ways (each task's list in the mapping's order),
+    with each edge's kind: the index of its value among the distinct values."""
 
-    n: int
-    src: np.ndarray
-    dst: np.ndarray
     values: list[float]  # distinct edge values
     kind: np.ndarray
     succ_ptr: np.ndarray
@@ -207,9 +204,8 @@ class _Dag:
 
 
 def _dag(n: int, edges: Mapping[tuple[int, int], float]) -> _Dag:
-    m = len(edges)
-    pairs = np.array(list(edges), dtype=np.int64).reshape(m, 2)
-    src, dst = pairs[:, 0].copy(), pairs[:, 1].copy()
+    pairs = np.array(list(edges), dtype=np.int64).reshape(len(edges), 2)
+    src, dst = pairs[:, 0], pairs[:, 1]
     index: dict[float, int] = {}
     kind = np.array([index.setdefault(float(c), len(index)) for c in edges.values()],
                     dtype=np.int64)
@@ -219,12 +215,12 @@ def _dag(n: int, edges: Mapping[tuple[int, int], float]) -> _Dag:
     by_dst = np.argsort(dst, kind="stable")
     succ_ptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))])
     pred_ptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=n))])
-    dag = _Dag(n, src, dst, list(index), kind, succ_ptr, dst[by_src], by_src,
-               pred_ptr, src[by_dst], by_dst, np.empty(0, np.int64))
-    dag.order = _topological(n, succ_ptr, dag.succ)
-    if len(dag.order) != n:
+    succ = np.ascontiguousarray(dst[by_src])
+    order = _topological(n, succ_ptr, succ)
+    if len(order) != n:
         raise ScheduleError("heft: the task graph has a cycle")
-    return dag
+    return _Dag(list(index), kind, succ_ptr, succ, by_src, pred_ptr,
+                np.ascontiguousarray(src[by_dst]), by_dst, order)
 
 
 def _mean_w(comp: np.ndarray) -> np.ndarray:

@@ -47,10 +47,7 @@ def partition_dag(graph) -> dict[tuple[int, int], float]:
     task = np.repeat(np.arange(graph.n_tasks), np.diff(ptr))
     read = (mode & 1) != 0
     read_keys = np.unique(task[read] * n_data + data[read])
-    probe = t2[edge] * n_data + d
-    hit = np.searchsorted(read_keys, probe)
-    hit = (hit < len(read_keys)) & (read_keys[np.minimum(hit, max(len(read_keys) - 1, 0))]
-                                    == probe) if len(read_keys) else np.zeros(len(probe), bool)
+    hit = np.isin(t2[edge] * n_data + d, read_keys)
     # One datum counts once per partition pair, whatever the edges naming it.
     shared = np.unique(which[edge[hit]] * n_data + d[hit])
     moved = graph.data_nbytes.astype(np.int64) * ~np.asarray(graph.data_scalar, bool)
@@ -77,15 +74,11 @@ class HeftPolicy(Policy):
 
     def _replan(self, view: IterationView) -> None:
         nodes = [p.node for p in self.pus]
-        cache: dict[tuple[float, int, int], float] = {}
 
         def move(nbytes: float, a: int, b: int) -> float:
             if nbytes <= 0 or nodes[a] == nodes[b]:
                 return 0.0
-            key = (nbytes, nodes[a], nodes[b])
-            if key not in cache:
-                cache[key] = view.transfer_s(int(nbytes), nodes[a], nodes[b])
-            return cache[key]
+            return view.transfer_s(int(nbytes), nodes[a], nodes[b])  # kept by the machine
 
         # view.cost_s(pu, q) for every partition q and PU, one column per PU
         comp = np.stack([np.asarray(view.part_gpu_s if p.kind == "gpu" else view.part_cpu_s,

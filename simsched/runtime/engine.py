@@ -25,7 +25,6 @@ import gc
 import heapq
 from collections.abc import Iterable
 from functools import partial
-from operator import itemgetter
 
 import numpy as np
 import simpy
@@ -37,7 +36,7 @@ from simsched.runtime.coherence import Coherence
 from simsched.runtime.machine import HOST, Machine
 from simsched.runtime.plan import GraphPlan, build_plan
 from simsched.runtime.records import IterationResult, RunResult
-from simsched.runtime.transfers import TransferColumns
+from simsched.runtime.transfers import TransferColumns, row_column
 
 _WAITING, _RUNNING, _DONE = 0, 1, 2
 
@@ -249,13 +248,12 @@ class _Iteration:
         return self._result(step)
 
     def _log_starts(self) -> None:
-        rows, n = self.starts, len(self.starts)
-        if n:
-            def column(k: int, dtype) -> np.ndarray:  # (zip(*rows) is slow for long lists)
-                return np.fromiter(map(itemgetter(k), rows), dtype=dtype, count=n)
-            part = column(3, np.int64)
-            self.e.log.add_block("start", self.it, column(0, np.int64), column(1, np.float64),
-                                 column(2, np.int64), part, np.asarray(self.objs)[part])
+        rows = self.starts
+        if rows:
+            part = row_column(rows, 3, np.int64)
+            self.e.log.add_block("start", self.it, row_column(rows, 0, np.int64),
+                                 row_column(rows, 1, np.float64), row_column(rows, 2, np.int64),
+                                 part, np.asarray(self.objs)[part])
             self.starts = []
 
     def _worker(self, pu: int):

@@ -95,6 +95,11 @@ class Machine:
                                   f"GPU {g} must sit behind exactly one link")
         if self.peer_to_peer and not (self.p2p_bandwidth_Bps or 0) > 0:
             raise ConfigError(f"machine {self.name}", "p2p bandwidth", "must be > 0")
+        # The machine is immutable, so each route and idle transfer time is
+        # kept once asked (policies such as dmda ask for every input of
+        # every ready partition on every PU).
+        object.__setattr__(self, "_routes", {})
+        object.__setattr__(self, "_transfer_s", {})
 
     @classmethod
     def from_profile(cls, profile, steal_latency_s: float = STEAL_LATENCY_S) -> Machine:
@@ -141,9 +146,7 @@ class Machine:
 
     def route(self, src: int, dst: int) -> tuple[Hop, ...]:
         """The copies that bring a datum from node src to node dst."""
-        # The machine is immutable: each answer is kept (policies such as
-        # dmda ask for every input of every ready partition on every PU).
-        routes = self.__dict__.setdefault("_routes", {})
+        routes = self._routes
         found = routes.get((src, dst))
         if found is None:
             if src == dst:
@@ -157,7 +160,7 @@ class Machine:
 
     def transfer_s(self, nbytes: int, src: int, dst: int) -> float:
         """Seconds to move nbytes from node src to node dst on an idle machine."""
-        seconds = self.__dict__.setdefault("_transfer_s", {})
+        seconds = self._transfer_s
         key = (nbytes, src, dst)
         found = seconds.get(key)
         if found is None:

@@ -18,6 +18,12 @@ import numpy as np
 from simsched.runtime.records import TransferRecord
 
 
+def row_column(rows: list[tuple], k: int, dtype) -> np.ndarray:
+    """Field k of every row as an array (``zip(*rows)`` costs ~1.2 us a row
+    on long lists, this ~0.05)."""
+    return np.fromiter(map(itemgetter(k), rows), dtype=dtype, count=len(rows))
+
+
 class TransferColumns(Sequence):
     """The iteration's transfer records: a step makes ~10^4-10^5 copies and a
     sweep reads the records of one or two iterations, so they are held as
@@ -28,13 +34,12 @@ class TransferColumns(Sequence):
                  nbytes: np.ndarray) -> None:
         # rows: (datum, hop, start, end, task, partition, pu, stolen)
         self.iteration, self._names = iteration, names
-        n = len(rows)
 
-        def column(k: int, dtype) -> np.ndarray:  # (zip(*rows) is slow for long lists)
-            return np.fromiter(map(itemgetter(k), rows), dtype=dtype, count=n)
+        def column(k: int, dtype) -> np.ndarray:
+            return row_column(rows, k, dtype)
 
         # The few distinct hops (shared objects of the machine's routes), by identity.
-        ids = np.fromiter(map(id, map(itemgetter(1), rows)), dtype=np.int64, count=n)
+        ids = np.fromiter(map(id, map(itemgetter(1), rows)), dtype=np.int64, count=len(rows))
         _, first, which = np.unique(ids, return_index=True, return_inverse=True)
         self._hops = [rows[i][1] for i in first.tolist()]
         self._hop = which.astype(np.int16).reshape(-1)
