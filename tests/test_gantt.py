@@ -33,8 +33,10 @@ def test_partition_runs_cover_every_task_once(run_dir):
     runs = partition_runs(tables, 1)
     t = tables.tasks
     sel = t["iteration"] == 1
-    # one run per partition (a partition runs whole on one PU)
-    assert len(runs["partition"]) == len(np.unique(t["partition"][sel]))
+    # every partition runs on one PU, in one run or, where a copy held its
+    # GPU's context, in several (tasks back to back within each)
+    assert set(runs["partition"].tolist()) == set(t["partition"][sel].tolist())
+    assert len(runs["partition"]) >= len(np.unique(t["partition"][sel]))
     busy = (runs["end_s"] - runs["start_s"]).sum()
     assert busy == pytest.approx((t["end_s"][sel] - t["start_s"][sel]).sum())
     for p in range(len(tables.pu_names)):  # no overlap on a PU

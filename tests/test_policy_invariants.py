@@ -159,7 +159,7 @@ def test_queue_and_ready_are_their_definition_in_every_callback(policy, monkeypa
         got = real(self, pu, ready_only)
         want = [p for _, p in sorted(
             (self.pos[p], p) for p in range(len(self.status))
-            if self.owner[p] == pu and self.status[p] == engine_module._WAITING
+            if self.owner[p] == pu and self.status[p] == engine_module.WAITING
             and (not ready_only or self.remaining[p] == 0))]
         assert got == want, (pu, ready_only)
         asked.append(bool(got))

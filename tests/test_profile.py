@@ -112,6 +112,11 @@ def _set(key: str, value: str):
                      "cpu.smt_throughput", id="SMT gain without SMT threads"),
         pytest.param(_set("synchronous_launches", '"yes"'), "host.synchronous_launches",
                      id="synchronous launches not a bool"),
+        pytest.param(_set("exclusive_contexts", "1"), "host.exclusive_contexts",
+                     id="exclusive contexts not a bool"),
+        pytest.param(lambda t: re.sub(r"(?m)^enabled = false",
+                                      "enabled = true\nbandwidth_GBps = 5.0\nlatency_us = 1.0", t),
+                     "host.exclusive_contexts", id="exclusive contexts with peer-to-peer"),
     ],
 )
 def test_bad_file_names_file_and_key(tmp_path, edit, key):

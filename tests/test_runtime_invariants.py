@@ -78,8 +78,9 @@ def machines(draw):
                   for i in range((n_gpus + 1) // 2)) if shared else tuple(
         Link(f"l{g}", 2e9, 2e-5, (g,)) for g in range(n_gpus))
     p2p = draw(st.booleans()) and n_gpus > 1
+    exclusive = not p2p and draw(st.booleans())
     return Machine("gen", n_cpus, n_gpus, links, p2p, 5e9 if p2p else None,
-                   1e-6 if p2p else None)
+                   1e-6 if p2p else None, exclusive_contexts=exclusive)
 
 
 COSTS = TableCosts({"a": 1e-3, "b": 2e-4}, {"a": 1e-4, "b": 5e-4}, {"a": 1e-5, "b": 1e-5})
@@ -118,12 +119,26 @@ def test_schedule_invariants(graph, machine, which, seed):
             np.where(res.task_pu >= machine.n_cpus, eng.plan(graph).dur["gpu"],
                      eng.plan(graph).dur["cpu"]).sum())
         assert np.all(res.idle_s >= -1e-12)
+        if machine.exclusive_contexts:
+            check_contexts(res, machine)
     again, _ = _run(graph, machine, policy(), seed)
     for a, b in zip(results, again, strict=True):
         assert a.task_pu.tolist() == b.task_pu.tolist()
         assert a.task_start_s.tolist() == b.task_start_s.tolist()
         assert [(t.data, t.start_s, t.channel) for t in a.transfers] == [
             (t.data, t.start_s, t.channel) for t in b.transfers]
+
+
+def check_contexts(res, machine):
+    """No task on a GPU overlaps a copy to or from that GPU's memory (each
+    needs the GPU's context, runtime/contexts.py)."""
+    for g in range(machine.n_gpus):
+        mine = np.flatnonzero(res.task_pu == machine.n_cpus + g)
+        for tr in res.transfers:
+            if g + 1 in (tr.src_node, tr.dst_node):
+                inside = (res.task_start_s[mine] < tr.end_s - 1e-12) & (
+                    res.task_end_s[mine] > tr.start_s + 1e-12)
+                assert not inside.any(), f"GPU {g} ran a task during copy {tr}"
 
 
 def test_replay_uses_state_left_by_previous_iteration():

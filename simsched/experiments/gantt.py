@@ -28,7 +28,12 @@ SEPARATED_BARS = 150
 
 
 def partition_runs(tables: RunTables, iteration: int) -> dict[str, np.ndarray]:
-    """One row per partition run of ``iteration``: pu, obj, partition, start_s, end_s."""
+    """One row per partition run of ``iteration``: pu, obj, partition, start_s, end_s.
+
+    A run is a stretch of a partition's tasks back to back on one PU: a
+    partition whose remaining tasks waited for a copy holding its GPU's
+    context (``runtime/contexts.py``) shows as two runs with the gap between.
+    """
     t = tables.tasks
     sel = t["iteration"] == iteration
     if not sel.any():
@@ -37,15 +42,19 @@ def partition_runs(tables: RunTables, iteration: int) -> dict[str, np.ndarray]:
                           f"(recorded: {have[:10] if have else 'none'})")
     part, pu = t["partition"][sel], t["pu"][sel]
     start, end, obj = t["start_s"][sel], t["end_s"][sel], t["obj"][sel]
-    keys, inv = np.unique(np.stack([part, pu], axis=1), axis=0, return_inverse=True)
-    inv = inv.ravel()
-    s = np.full(len(keys), np.inf)
-    e = np.full(len(keys), -np.inf)
-    np.minimum.at(s, inv, start)
-    np.maximum.at(e, inv, end)
-    o = np.zeros(len(keys), dtype=np.int64)
-    o[inv] = obj
-    return {"partition": keys[:, 0], "pu": keys[:, 1], "obj": o, "start_s": s, "end_s": e}
+    order = np.lexsort((start, pu, part))
+    part, pu, start, end, obj = part[order], pu[order], start[order], end[order], obj[order]
+    new = np.ones(len(part), dtype=bool)
+    # A task that starts later than the previous one ended begins a new run
+    # (the tolerance absorbs the rounding of sums of durations).
+    new[1:] = (part[1:] != part[:-1]) | (pu[1:] != pu[:-1]) | (
+        start[1:] > end[:-1] + 1e-9 * np.maximum(np.abs(end[:-1]), 1e-3))
+    first = np.flatnonzero(new)
+    run = np.cumsum(new) - 1
+    e = np.full(len(first), -np.inf)
+    np.maximum.at(e, run, end)
+    return {"partition": part[first], "pu": pu[first], "obj": obj[first],
+            "start_s": start[first], "end_s": e}
 
 
 def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None = None):

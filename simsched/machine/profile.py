@@ -15,7 +15,8 @@ File layout (units in the key names)::
              gather_efficiency (optional), memory_latency_ns (optional)
     [[link]] name, bandwidth_GBps, latency_us, gpus = [0, 1]
     [peer_to_peer]  enabled, bandwidth_GBps, latency_us
-    [host]   gpu_driver_cores, synchronous_launches (optional, default false)
+    [host]   gpu_driver_cores, synchronous_launches, exclusive_contexts (both optional,
+             default false)
 
 A CPU-only machine omits ``[gpu]``, ``[[link]]`` and ``[peer_to_peer]``.
 """
@@ -130,7 +131,11 @@ class MachineProfile:
     CPU worker.  synchronous_launches: the driver thread waits for each kernel
     to finish before it releases the GPU's execution context (§4.2), so every
     kernel also costs the device->host round trip that tells the host it
-    finished (docs/costs.md "Synchronous launches").  ``cpu.cores`` is the number
+    finished (docs/costs.md "Synchronous launches").  exclusive_contexts: a GPU's
+    execution context is current to one host thread at a time (CUDA < 4.0), so
+    every copy to or from its memory waits for the kernel running there to end
+    and delays the next one (docs/runtime.md "Exclusive contexts").
+    ``cpu.cores`` is the number
     of cores the machine offers; the number used as CPU workers is
     ``n_cpu_workers`` (all remaining cores unless restricted by :meth:`subset`).
     """
@@ -147,6 +152,7 @@ class MachineProfile:
     gpu_driver_cores: bool
     cpu_workers: int | None = None  # None: every core not driving a GPU
     synchronous_launches: bool = False
+    exclusive_contexts: bool = False
 
     def __post_init__(self) -> None:
         _check_machine(self)
@@ -263,6 +269,10 @@ def _check_machine(m: MachineProfile) -> None:
         _positive(src, "peer_to_peer.bandwidth_GBps", m.p2p_bandwidth_GBps or 0.0)
         if m.p2p_latency_us is None or m.p2p_latency_us < 0:
             raise ConfigError(src, "peer_to_peer.latency_us", "must be >= 0")
+        if m.exclusive_contexts:  # GPU->GPU copies came with CUDA 4.0, which shares contexts
+            raise ConfigError(src, "host.exclusive_contexts",
+                              "cannot be true with peer_to_peer enabled (CUDA >= 4.0 lets "
+                              "any thread use any device)")
     if m.driver_cores > m.cpu.hardware_threads or m.host_threads > m.cpu.hardware_threads:
         raise ConfigError(src, "cpu.cores", f"{m.driver_cores} GPU driver threads + "
                           f"{m.n_cpu_workers} CPU workers exceed the "
@@ -305,7 +315,7 @@ _GPU_KEYS = {
 }
 _LINK_KEYS = {"name": str, "bandwidth_GBps": float, "latency_us": float, "gpus": list}
 _P2P_KEYS = {"enabled": bool, "bandwidth_GBps": float, "latency_us": float}
-_HOST_KEYS = {"gpu_driver_cores": bool, "synchronous_launches": bool}
+_HOST_KEYS = {"gpu_driver_cores": bool, "synchronous_launches": bool, "exclusive_contexts": bool}
 _TOP_KEYS = {"name", "description", "cpu", "gpu", "link", "peer_to_peer", "host"}
 
 
@@ -345,7 +355,8 @@ def parse_profile(data: dict, source: str) -> MachineProfile:
         raise ConfigError(source, "name", "must be a non-empty string")
     cpu = CpuSpec(**_table(source, "cpu", data["cpu"], _CPU_KEYS,
                            optional=("threads_per_core", "smt_throughput")))
-    host = _table(source, "host", data["host"], _HOST_KEYS, optional=("synchronous_launches",))
+    host = _table(source, "host", data["host"], _HOST_KEYS,
+                  optional=("synchronous_launches", "exclusive_contexts"))
     gpu, n_gpus, links = None, 0, ()
     if "gpu" in data:
         g = _table(source, "gpu", data["gpu"], _GPU_KEYS,
@@ -376,6 +387,7 @@ def parse_profile(data: dict, source: str) -> MachineProfile:
         p2p_latency_us=p2p.get("latency_us") if p2p["enabled"] else None,
         gpu_driver_cores=host["gpu_driver_cores"],
         synchronous_launches=host.get("synchronous_launches", False),
+        exclusive_contexts=host.get("exclusive_contexts", False),
     )
 
 

@@ -11,7 +11,9 @@ fails, sleep until the set of ready partitions changes.  A partition runs as
 (1) copies of its inputs that are not valid on the PU's memory node, issued
 together and contending on the links, then (2) its tasks back to back — a
 single SimPy timeout, since nothing can intervene between them; tasks that
-other partitions wait on notify them at their own end time.
+other partitions wait on notify them at their own end time.  With exclusive
+GPU contexts a copy to or from the GPU's memory can intervene between two
+tasks (``runtime/contexts.py``): then the later tasks' events are rescheduled.
 
 A thief that failed ``n_pus`` steals in a row while the set of ready
 partitions stayed the same sleeps until it changes: a real Kaapi thread would
@@ -33,12 +35,12 @@ from simpy.events import URGENT
 from simsched.errors import ScheduleError
 from simsched.policies.base import POOL, DecisionLog, IterationView, Policy
 from simsched.runtime.coherence import Coherence
+from simsched.runtime.contexts import Contexts
 from simsched.runtime.machine import HOST, Machine
+from simsched.runtime.outcome import DONE, RUNNING, WAITING, iteration_result, stuck_message
 from simsched.runtime.plan import GraphPlan, build_plan
 from simsched.runtime.records import IterationResult, RunResult
-from simsched.runtime.transfers import TransferColumns, row_column
-
-_WAITING, _RUNNING, _DONE = 0, 1, 2
+from simsched.runtime.transfers import row_column
 
 
 class _Urgent(simpy.Event):
@@ -119,7 +121,7 @@ class _Iteration:
         n = g.n_partitions
         self.remaining = list(plan.n_ext)  # bundles each partition waits for; 0: ready
         self.waits = list(plan.group_waits)  # producers each bundle still waits for
-        self.status = [_WAITING] * n
+        self.status = [WAITING] * n
         self.owner = [POOL] * n
         self.pos = [0] * n
         self.heaps: dict[int, list] = {pu.id: [] for pu in engine.pus}
@@ -136,6 +138,9 @@ class _Iteration:
         self.sleeping: dict[int, bool] = {}  # pu -> woken by any change (True) / own only
         self.inflight: dict[tuple[int, int], simpy.Event] = {}
         self.stolen: set[int] = set()
+        # Exclusive contexts (runtime/contexts.py): None where copies and kernels overlap.
+        self.ctx = Contexts(self.m.n_gpus) if self.m.exclusive_contexts else None
+        self.shifted: list[tuple[int, list]] = []  # (partition, its tasks' shifts)
         self.transfers: list[tuple] = []  # one row per copy (runtime.transfers)
         self.steals_tried = self.steals_ok = 0
         n_pus = len(engine.pus)
@@ -177,7 +182,7 @@ class _Iteration:
         ready = self._ready_of(pu)
         if self.unheaped:
             own, status = self.owner, self.status
-            extra = [p for p in self.unheaped if own[p] == pu and status[p] == _WAITING]
+            extra = [p for p in self.unheaped if own[p] == pu and status[p] == WAITING]
             if extra:
                 return [p for _, p in sorted([(pos[p], p) for p in ready + extra])]
         return ready
@@ -243,9 +248,9 @@ class _Iteration:
                 gc.enable()
             self._log_starts()
         if self.done < self.graph.n_partitions:
-            raise ScheduleError(self._stuck_message())
+            raise ScheduleError(stuck_message(self))
         pol.end_iteration(view)
-        return self._result(step)
+        return iteration_result(self, step)
 
     def _log_starts(self) -> None:
         rows = self.starts
@@ -270,7 +275,7 @@ class _Iteration:
         heap = self.heaps[pu]
         while heap:
             _, p = heapq.heappop(heap)
-            if self.owner[p] == pu and self.status[p] == _WAITING:
+            if self.owner[p] == pu and self.status[p] == WAITING:
                 return p
         return None
 
@@ -319,7 +324,7 @@ class _Iteration:
         """The victim's ready partitions in queue order (drops stale entries)."""
         heap = self.heaps[victim]
         own, status = self.owner, self.status
-        live = sorted(e for e in heap if own[e[1]] == victim and status[e[1]] == _WAITING)
+        live = sorted(e for e in heap if own[e[1]] == victim and status[e[1]] == WAITING)
         if len(live) < len(heap):
             heap[:] = live  # a sorted list is a heap
         return [p for _, p in live]
@@ -372,7 +377,7 @@ class _Iteration:
         env, plan, pol = self.env, self.plan, self.pol
         t_req = env.now  # nothing below advances the clock before the first yield
         self.waiting[self.owner[p]].discard(p)
-        self.status[p], self.owner[p] = _RUNNING, pu
+        self.status[p], self.owner[p] = RUNNING, pu
         self.starts.append((self.log_position(), t_req, pu, p))
         pol.partition_started(pu, p, t_req)
         node, mask, slot = self.node[pu], self.mask, self.slot
@@ -382,32 +387,62 @@ class _Iteration:
                 yield from self._fetch(need[0][0], node, need[0][1], p, pu)
             else:
                 yield self._fetch_all(need, node, p, pu)
-            t0 = env.now
-            self.wait[pu] += t0 - t_req
-        else:
-            t0 = t_req
+        ctx = self.ctx if node != HOST else None
+        if ctx is not None:  # copies booked on this GPU's context go first
+            while ctx.free[node - 1] > env.now:
+                yield env.timeout(ctx.free[node - 1] - env.now)
+        t0 = env.now
+        self.wait[pu] += t0 - t_req
         bit, also = 1 << node, plan.write_mask
         for d in plan.outputs[p]:
             mask[slot[d]] = bit | also[d]  # a scalar is on the host too (readback)
         ends = plan.ends[self.kind[pu]][p]
         last = len(ends) - 1
         boundary = plan.boundary[p]
+        run = ctx.start(node - 1, p, ends, t0) if ctx is not None else None
         for k, bundle in boundary:
             if k != last:
                 ev = env.timeout(ends[k])
                 ev.callbacks.append(partial(self._produced, bundle))
+                if run is not None:  # a copy may push it back (_hold_context)
+                    run.events.append((k, ev))
         if ends:
-            yield env.timeout(ends[-1])
+            final = env.timeout(ends[-1])
+            if run is not None:
+                run.final = final
+            yield final
+        if run is not None and ctx.finish(node - 1).shifts:
+            self.shifted.append((p, run.shifts))
         self.part_pu[p], self.part_t0[p] = pu, t0
         duration = ends[-1] if ends else 0.0
         self.busy[pu] += duration
-        self.status[p] = _DONE
+        self.status[p] = DONE
         self.done += 1
         if boundary and boundary[-1][0] == last:
             self._produced(boundary[-1][1])
         pol.partition_finished(pu, p, env.now, duration)
         if self.done == len(self.status):
             self._signal(POOL)
+
+    def _hold_context(self, gpu: int, at: float, task: int, end: float) -> None:
+        """A copy holds GPU ``gpu``'s context from ``at`` to ``end``."""
+        moved = self.ctx.hold(gpu, at, task, end)
+        if moved is None:
+            return
+        first, seconds = moved
+        self.wait[self.m.n_cpus + gpu] += seconds
+        # The pushed-back tasks' pending events hand their callbacks (the
+        # waiting bundles, the GPU's process) to new events at the new times.
+        run, env = self.ctx.running[gpu], self.env
+        ahead, ends, events = run.base - env.now, run.ends, run.events
+        for i, (k, ev) in enumerate(events):
+            if k >= first and ev.callbacks is not None:  # None: processed already
+                new = env.timeout(max(ends[k] + ahead, 0.0))
+                new.callbacks, ev.callbacks = ev.callbacks, []
+                events[i] = (k, new)
+        new = env.timeout(max(ends[-1] + ahead, 0.0))
+        new.callbacks, run.final.callbacks = run.final.callbacks, []
+        run.final = new
 
     def _fetch(self, d: int, node: int, task: int, p: int, pu: int):
         """Bring datum d to node (deduplicating concurrent requests)."""
@@ -429,13 +464,11 @@ class _Iteration:
     def _fetch_all(self, need, node: int, p: int, pu: int) -> simpy.Event:
         """Fetch several inputs at once; the returned event fires when all are in.
 
-        Each fetch is a chain of callbacks rather than a SimPy process: the
-        copies are booked, and their timeouts scheduled, in exactly the steps
-        where one process per fetch would book them (they start in an urgent
-        event, as processes do), and the event fires two steps after the last
-        fetch ends (where that process's exit and then an ``AllOf`` over the
-        processes would resume the partition), so the schedule is the same
-        with a fifth of the events.
+        Each fetch is a chain of callbacks rather than a SimPy process, booked
+        in exactly the steps where one process per fetch would book it (from
+        an urgent event, as processes start); the event fires two steps after
+        the last fetch ends (where the process's exit and an ``AllOf`` would
+        resume the partition): the same schedule with a fifth of the events.
         """
         env = self.env
         all_in = env.event()
@@ -504,9 +537,15 @@ class _Iteration:
         for name in hop.resources:
             if free[name] > start:
                 start = free[name]
+        if hop.ctx >= 0:  # the copy needs the GPU's context first
+            at, task = self.ctx.available(hop.ctx, now)
+            if at > start:
+                start = at
         end = start + (hop.latency_s + self.nbytes[d] / hop.bandwidth_Bps)  # = hop.seconds()
         for name in hop.resources:
             free[name] = end
+        if hop.ctx >= 0:
+            self._hold_context(hop.ctx, at, task, end)
         ev = env.timeout(end - now, (start, end))
         ev.callbacks.append(callback)
         return ev
@@ -545,54 +584,3 @@ class _Iteration:
         self.transfers.append((d, hop, start, end, task, p, pu, p in self.stolen))
         if then is not None:
             then()
-
-    # -- results --------------------------------------------------------------
-    def _stuck_message(self) -> str:
-        """Why the iteration stopped with partitions left: a ready partition
-        nobody ran (the root cause) or, failing that, a task and the datum it
-        waits for."""
-        g, plan = self.graph, self.plan
-        for p in range(g.n_partitions):
-            if self.status[p] == _WAITING and self.remaining[p] == 0:
-                t = plan.tasks[p][0] if plan.tasks[p] else -1
-                who = self.owner[p]
-                where = "the pool" if who == POOL else self.e.pus[who].name
-                return (f"task {g.task_labels[t] if t >= 0 else '?'} of partition "
-                        f"{g.partitions[p].label} is ready in the queue of {where} but policy "
-                        f"{self.e.policy.name} never ran it")
-        for p in range(g.n_partitions):
-            for t in plan.tasks[p] if self.status[p] != _DONE else ():
-                for q in g.preds(t):
-                    if self.status[g.partition[q]] != _DONE and g.partition[q] != p:
-                        shared = {d for d, _ in g.accesses(t)} & {d for d, _ in g.accesses(int(q))}
-                        name = g.data_names[min(shared)] if shared else "?"
-                        return (f"task {g.task_labels[t]} waits for data {name} from task "
-                                f"{g.task_labels[int(q)]}, which never ran: the schedule "
-                                "cannot finish")
-        return "the schedule stopped before every partition ran"
-
-    def _result(self, step: int) -> IterationResult:
-        makespan = float(self.env.now)
-        busy, wait = np.array(self.busy), np.array(self.wait)
-        records = TransferColumns(self.it, self.transfers, self.names, self.graph.data_nbytes)
-        self.transfers = []
-        by_channel = dict.fromkeys(self.m.channels(), 0)
-        for channel, nbytes in records.bytes_by_channel().items():
-            by_channel[channel] += nbytes
-        steal_bytes = records.stolen_bytes()
-        plan, part = self.plan, self.graph.partition
-        task_pu = np.array(self.part_pu, dtype=np.int32)[part]
-        on_gpu = task_pu >= self.m.n_cpus
-        offset = np.where(on_gpu, plan.offset["gpu"], plan.offset["cpu"])
-        part_t0 = np.array(self.part_t0)
-        start = part_t0[part] + offset
-        # The SimPy timeouts' sums: a task starts exactly when its predecessor ends.
-        end = part_t0[part] + np.where(on_gpu, plan.offset_end["gpu"], plan.offset_end["cpu"])
-        driver = np.bincount(task_pu[on_gpu] - self.m.n_cpus, weights=plan.launch_s[on_gpu],
-                             minlength=self.m.n_gpus)
-        return IterationResult(
-            self.it, step, makespan, plan.critical_path_s, plan.area_bound_s,
-            tuple(pu.name for pu in self.e.pus), busy, wait, makespan - busy - wait,
-            driver, by_channel, len(records), self.steals_tried,
-            self.steals_ok, steal_bytes, task_pu, start, end, records,
-            self.graph)

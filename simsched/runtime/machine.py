@@ -20,6 +20,9 @@ links, and their SimPy resources (paper §4.1, §6).
   host memory.  With peer-to-peer each GPU has one outgoing and one incoming
   port (an NVLink switch), each a capacity-1 resource; a copy holds the
   source's ``out`` port and the destination's ``in`` port.
+* Exclusive contexts (``exclusive_contexts``, CUDA before 4.0): a copy to or
+  from a GPU's memory also needs that GPU's context, which its tasks hold one
+  at a time (``Hop.ctx``; the engine books it, ``runtime/contexts.py``).
 """
 
 from __future__ import annotations
@@ -67,6 +70,8 @@ class Hop:
     latency_s: float
     bandwidth_Bps: float
     resources: tuple[str, ...]
+    #: the GPU whose execution context the copy holds (exclusive contexts), else -1
+    ctx: int = -1
 
     def seconds(self, nbytes: int) -> float:
         return self.latency_s + nbytes / self.bandwidth_Bps
@@ -84,6 +89,7 @@ class Machine:
     p2p_bandwidth_Bps: float | None = None
     p2p_latency_s: float | None = None
     steal_latency_s: float = STEAL_LATENCY_S
+    exclusive_contexts: bool = False
 
     def __post_init__(self) -> None:
         if self.n_cpus < 0 or self.n_gpus < 0 or self.n_cpus + self.n_gpus == 0:
@@ -95,6 +101,9 @@ class Machine:
                                   f"GPU {g} must sit behind exactly one link")
         if self.peer_to_peer and not (self.p2p_bandwidth_Bps or 0) > 0:
             raise ConfigError(f"machine {self.name}", "p2p bandwidth", "must be > 0")
+        if self.peer_to_peer and self.exclusive_contexts:
+            raise ConfigError(f"machine {self.name}", "exclusive contexts",
+                              "cannot be combined with peer-to-peer copies")
         # The machine is immutable, so each route and idle transfer time is
         # kept once asked (policies such as dmda ask for every input of
         # every ready partition on every PU).
@@ -112,7 +121,8 @@ class Machine:
         p2p = bool(profile.peer_to_peer) and profile.n_gpus > 1
         return cls(profile.name, profile.n_cpu_workers, profile.n_gpus, links, p2p,
                    profile.p2p_bandwidth_GBps * 1e9 if p2p else None,
-                   profile.p2p_latency_us * 1e-6 if p2p else None, steal_latency_s)
+                   profile.p2p_latency_us * 1e-6 if p2p else None, steal_latency_s,
+                   profile.exclusive_contexts)
 
     @property
     def n_pus(self) -> int:
@@ -137,7 +147,8 @@ class Machine:
             gpu, direction = (dst - 1, "h2d") if src == HOST else (src - 1, "d2h")
             link = self.link_of(gpu)
             ch = f"{link.name}:{direction}"
-            return Hop(src, dst, ch, link.latency_s, link.bandwidth_Bps, (ch,))
+            return Hop(src, dst, ch, link.latency_s, link.bandwidth_Bps, (ch,),
+                       gpu if self.exclusive_contexts else -1)
         if not self.peer_to_peer:
             raise ConfigError(f"machine {self.name}", "peer_to_peer",
                               f"no direct copy from node {src} to node {dst}")
