@@ -1,6 +1,6 @@
-"""Exclusive GPU contexts (runtime/contexts.py): the arithmetic by hand, and
-exact schedules where a copy out of a busy GPU waits for its running task and
-pushes the rest of its partition back."""
+"""Exclusive GPU contexts (runtime/contexts.py): exact schedules, computed by
+hand, where copies out of a busy GPU wait for its running task and push the
+rest of its partition back, first come first served."""
 
 from __future__ import annotations
 
@@ -11,49 +11,11 @@ from test_runtime_helpers import R, TableCosts, W, replay_check
 from simsched.errors import ConfigError
 from simsched.machine.profile import load_profile
 from simsched.policies.static import StaticPolicy
-from simsched.runtime.contexts import Contexts
 from simsched.runtime.engine import Engine
 from simsched.runtime.machine import Link, Machine
 from simsched.runtime.tasks import GraphBuilder
 
 MB = 1_000_000
-
-
-def test_copy_waits_for_the_running_task_and_pushes_the_rest_back():
-    c = Contexts(1)
-    c.start(0, 5, [1.0, 2.0, 3.0], 10.0)
-    assert c.available(0, 10.5) == (11.0, 0)  # the end of the running task
-    assert c.hold(0, 11.0, 0, 12.0) == (1, 1.0)  # tasks 1 and 2 now end at 13, 14
-    # Asked before the GPU reached its stall (at 11): queues behind that copy.
-    assert c.available(0, 10.9) == (12.0, -1)
-    assert c.hold(0, 12.0, -1, 12.5) == (1, 0.5)
-    # Asked after the GPU got its context back: waits for the next task's end.
-    assert c.available(0, 12.6) == (13.5, 1)
-    assert c.hold(0, 13.5, 1, 14.0) == (2, 0.5)
-    run = c.finish(0)
-    assert run.shifts == [(1, 1.0), (1, 0.5), (2, 0.5)]
-    assert run.base + run.ends[-1] == 15.0
-    # Not running: only the copies booked before count.
-    assert c.available(0, 13.0) == (14.0, -1)
-    assert c.available(0, 14.5) == (14.5, -1)
-
-
-def test_tasks_of_no_duration_end_with_the_task_before():
-    c = Contexts(1)
-    c.start(0, 0, [1.0, 1.0, 2.0], 0.0)
-    assert c.available(0, 0.5) == (1.0, 1)
-    assert c.hold(0, 1.0, 1, 1.5) == (2, 0.5)
-
-
-def test_copy_after_the_last_task_delays_the_next_partition_only():
-    c = Contexts(2)
-    c.start(1, 0, [1.0], 0.0)
-    assert c.available(1, 0.2) == (1.0, 0)
-    assert c.hold(1, 1.0, 0, 3.0) is None  # nothing left to push back
-    assert c.free == [0.0, 3.0]  # the GPU's next partition starts at 3
-    assert c.available(1, 0.4) == (3.0, -1)
-    assert c.hold(1, 3.0, -1, 4.0) is None
-    assert c.free[1] == 4.0 and c.available(0, 0.4) == (0.4, -1)
 
 
 def exclusive(exclusive_contexts=True):
@@ -129,6 +91,76 @@ def test_h2d_into_a_gpu_waits_for_a_copy_out_of_it():
     assert by_channel["board0:d2h"] == pytest.approx(1e-3 + h2d0)
     assert res.task_start_s[2] == pytest.approx(1e-3 + h2d0 + d2h)  # D waits for the d2h
     replay_check(res, eng.machine, res.graph)
+
+
+def fifo_graph():
+    """GPU: A writes x1..x3 (1 ms), then T1..T3 (1 ms each); CPUs 0 and 1
+    read x1 and x2 at once, CPU 2 reads x3 after a 2.5 ms task of its own."""
+    b = GraphBuilder()
+    xs = [b.data(f"x{i}", MB, initial=False) for i in (1, 2, 3)]
+    z, s = b.data("z", 8, initial=False), b.data("s", 8, initial=False)
+    outs = [b.data(f"o{i}", 8, initial=False) for i in (1, 2, 3)]
+    parts = [b.partition(i) for i in range(6)]
+    b.task("k", 1, [(x, W) for x in xs], parts[0], "A")
+    b.task("k", 1, [(z, W)], parts[1], "T1")
+    b.task("k", 1, [(z, R), (z, W)], parts[1], "T2")
+    b.task("k", 1, [(z, R), (z, W)], parts[1], "T3")
+    b.task("q", 1, [(xs[0], R), (outs[0], W)], parts[2], "Q1")
+    b.task("q", 1, [(xs[1], R), (outs[1], W)], parts[3], "Q2")
+    b.task("s", 1, [(s, W)], parts[4], "S")
+    b.task("q", 1, [(xs[2], R), (s, R), (outs[2], W)], parts[5], "Q3")
+    return b.build()
+
+
+def test_copies_asked_before_a_stall_share_it_later_ones_wait_for_the_next_task():
+    m = Machine("m", 3, 1, (Link("board0", 1e9, 1e-5, (0,)),), exclusive_contexts=True)
+    policy = StaticPolicy(partitions={0: 3, 1: 3, 2: 0, 3: 1, 4: 2, 5: 2})
+    costs = TableCosts({"k": 1e-3, "q": 1e-4, "s": 2.5e-3})
+    eng = Engine(m, policy, costs, np.random.default_rng(0))
+    res = eng.run_iteration(fifo_graph())
+    ms, d2h = 1e-3, 1e-5 + MB / 1e9
+    # x1 and x2 are asked for at 1 ms, while T1 runs: both wait for its end
+    # (2 ms) and go one after the other; T2 waits for both.  x3 is asked for at
+    # 2.5 ms, during that stall: it waits for the end of T2.
+    copies = {t.data: (t.start_s, t.end_s) for t in res.transfers}
+    assert copies["x1"] == pytest.approx((2 * ms, 2 * ms + d2h))
+    assert copies["x2"] == pytest.approx((2 * ms + d2h, 2 * ms + 2 * d2h))
+    t2_end = 2 * ms + 2 * d2h + ms
+    assert copies["x3"] == pytest.approx((t2_end, t2_end + d2h))
+    assert res.task_start_s[1:4].tolist() == pytest.approx(
+        [ms, 2 * ms + 2 * d2h, t2_end + d2h])
+    assert res.task_end_s[1:4].tolist() == pytest.approx(
+        [2 * ms, t2_end, t2_end + d2h + ms])
+    assert res.transfer_wait_s[3] == pytest.approx(3 * d2h)
+    assert res.task_start_s[7] == pytest.approx(t2_end + d2h)  # Q3 after its copy
+    replay_check(res, m, res.graph)
+
+
+def test_a_copy_waiting_for_a_busy_gpu_holds_no_link():
+    """GPUs 0 and 1 share a link.  CPU 0 asks for x out of GPU 0 at 2 ms, while
+    GPU 0 runs a 10 ms task; CPU 1 asks for y out of the idle GPU 1 at 2.5 ms:
+    y uses the link at once, x waits for GPU 0's context (11 ms)."""
+    b = GraphBuilder()
+    x, y = b.data("x", MB, initial=False), b.data("y", MB, initial=False)
+    z, u, v, s0, s1 = (b.data(n, 8, initial=False) for n in ("z", "u", "v", "s0", "s1"))
+    for i in range(6):
+        b.partition(i)
+    b.task("k", 1, [(x, W)], 0, "A")
+    b.task("k", 10, [(z, W)], 0, "L")
+    b.task("k", 1, [(y, W)], 1, "B")
+    b.task("s", 4, [(s0, W)], 2, "S0")
+    b.task("q", 1, [(x, R), (s0, R), (u, W)], 3, "Qx")
+    b.task("s", 5, [(s1, W)], 4, "S1")
+    b.task("q", 1, [(y, R), (s1, R), (v, W)], 5, "Qy")
+    m = Machine("m", 2, 2, (Link("board", 1e9, 1e-5, (0, 1)),), exclusive_contexts=True)
+    eng = Engine(m, StaticPolicy(partitions={0: 2, 1: 3, 2: 0, 3: 0, 4: 1, 5: 1}),
+                 TableCosts({"k": 1e-3, "q": 1e-4, "s": 5e-4}), np.random.default_rng(0))
+    res = eng.run_iteration(b.build())
+    d2h = 1e-5 + MB / 1e9
+    assert {t.data: t.start_s for t in res.transfers} == pytest.approx({"y": 2.5e-3,
+                                                                        "x": 11e-3})
+    assert res.makespan_s == pytest.approx(11e-3 + d2h + 1e-4)
+    replay_check(res, m, res.graph)
 
 
 def test_profile_key_and_the_p2p_refusal(tmp_path):

@@ -130,15 +130,72 @@ def test_schedule_invariants(graph, machine, which, seed):
 
 
 def check_contexts(res, machine):
-    """No task on a GPU overlaps a copy to or from that GPU's memory (each
-    needs the GPU's context, runtime/contexts.py)."""
+    """No task on a GPU overlaps a copy to or from that GPU's memory, nor two
+    such copies each other (each holds the GPU's context, runtime/contexts.py)."""
     for g in range(machine.n_gpus):
         mine = np.flatnonzero(res.task_pu == machine.n_cpus + g)
-        for tr in res.transfers:
-            if g + 1 in (tr.src_node, tr.dst_node):
-                inside = (res.task_start_s[mine] < tr.end_s - 1e-12) & (
-                    res.task_end_s[mine] > tr.start_s + 1e-12)
-                assert not inside.any(), f"GPU {g} ran a task during copy {tr}"
+        copies = sorted((tr.start_s, tr.end_s) for tr in res.transfers
+                        if g + 1 in (tr.src_node, tr.dst_node))
+        for start, end in copies:
+            inside = (res.task_start_s[mine] < end - 1e-12) & (
+                res.task_end_s[mine] > start + 1e-12)
+            assert not inside.any(), f"GPU {g} ran a task during a copy ({start}, {end})"
+        for (_, end), (start, _) in zip(copies[:-1], copies[1:], strict=True):
+            assert start >= end - 1e-12, f"two copies held GPU {g}'s context at {start}"
+
+
+@st.composite
+def busy_gpu_graphs(draw):
+    """Long GPU partitions whose tasks each write a datum that short
+    partitions read: many copies asked for out of busy GPUs (stalls, copies
+    joining a stall, copies after the last task)."""
+    b = GraphBuilder()
+    ins = [b.data(f"in{i}", draw(st.integers(1, 4)) * 250_000) for i in range(2)]
+    outs, t = [], 0
+    for k in range(draw(st.integers(1, 2))):
+        p = b.partition(k, 0)
+        for j in range(draw(st.integers(1, 6))):
+            d = b.data(f"x{k}_{j}", draw(st.integers(0, 4)) * 250_000, initial=False)
+            acc = [(d, W)] + ([(ins[j % 2], R)] if draw(st.booleans()) else [])
+            b.task(draw(st.sampled_from(["a", "b"])), draw(st.integers(0, 4)), acc, p, f"t{t}")
+            outs.append(d)
+            t += 1
+    for k in range(draw(st.integers(1, 6))):
+        p = b.partition(10 + k, 0)
+        reads = draw(st.lists(st.sampled_from(outs), min_size=1, max_size=2, unique=True))
+        o = b.data(f"y{k}", draw(st.integers(0, 2)) * 250_000, initial=False)
+        b.task(draw(st.sampled_from(["a", "b"])), draw(st.integers(0, 4)),
+               [(d, R) for d in reads] + [(o, W)], p, f"t{t}")
+        t += 1
+    return b.build()
+
+
+#: Durations that are not sums of powers of two, so float sums round.
+ROUNDING = TableCosts({"a": 1.37e-3, "b": 2.9e-4}, {"a": 1.13e-4, "b": 7.31e-4},
+                      {"a": 1.1e-5, "b": 0.9e-5})
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(busy_gpu_graphs(), st.integers(0, 3), st.integers(1, 3), st.booleans(),
+       st.sampled_from(["greedy", "random"]), st.integers(0, 2**32 - 1))
+def test_exclusive_context_invariants(graph, n_cpus, n_gpus, shared, which, seed):
+    links = (tuple(Link(f"l{i}", 1e9, 1e-5, tuple(range(2 * i, min(2 * i + 2, n_gpus))))
+                   for i in range((n_gpus + 1) // 2)) if shared else
+             tuple(Link(f"l{g}", 2e9, 2e-5, (g,)) for g in range(n_gpus)))
+    machine = Machine("gen", n_cpus, n_gpus, links, exclusive_contexts=True)
+    runs = []
+    for _ in range(2):
+        eng = Engine(machine, GreedyPolicy() if which == "greedy" else RandomSteal(), ROUNDING,
+                     np.random.default_rng(seed))
+        runs.append(eng.run_iteration(graph))
+    res = runs[0]
+    replay_check(res, machine, graph)
+    check_contexts(res, machine)
+    assert np.all(res.idle_s >= -1e-12) and np.all(res.transfer_wait_s >= 0.0)
+    busy = np.where(res.task_pu >= n_cpus, eng.plan(graph).dur["gpu"], eng.plan(graph).dur["cpu"])
+    assert res.busy_s.sum() == pytest.approx(busy.sum())
+    assert np.allclose(res.task_end_s - res.task_start_s, busy, rtol=1e-9, atol=1e-15)
+    assert res.task_start_s.tolist() == runs[1].task_start_s.tolist()  # deterministic
 
 
 def test_replay_uses_state_left_by_previous_iteration():

@@ -35,7 +35,7 @@ from simpy.events import URGENT
 from simsched.errors import ScheduleError
 from simsched.policies.base import POOL, DecisionLog, IterationView, Policy
 from simsched.runtime.coherence import Coherence
-from simsched.runtime.contexts import Contexts
+from simsched.runtime.contexts import Contexts, Running
 from simsched.runtime.machine import HOST, Machine
 from simsched.runtime.outcome import DONE, RUNNING, WAITING, iteration_result, stuck_message
 from simsched.runtime.plan import GraphPlan, build_plan
@@ -139,8 +139,11 @@ class _Iteration:
         self.inflight: dict[tuple[int, int], simpy.Event] = {}
         self.stolen: set[int] = set()
         # Exclusive contexts (runtime/contexts.py): None where copies and kernels overlap.
-        self.ctx = Contexts(self.m.n_gpus) if self.m.exclusive_contexts else None
-        self.shifted: list[tuple[int, list]] = []  # (partition, its tasks' shifts)
+        self.ctx = (Contexts(self.env, self.m.n_gpus, self._stalled)
+                    if self.m.exclusive_contexts else None)
+        if self.ctx is None:  # every copy is booked when it is asked for
+            self._book = self._book_now
+        self.shifted: list[tuple[int, Running]] = []  # partitions a stall split
         self.transfers: list[tuple] = []  # one row per copy (runtime.transfers)
         self.steals_tried = self.steals_ok = 0
         n_pus = len(engine.pus)
@@ -388,9 +391,10 @@ class _Iteration:
             else:
                 yield self._fetch_all(need, node, p, pu)
         ctx = self.ctx if node != HOST else None
-        if ctx is not None:  # copies booked on this GPU's context go first
-            while ctx.free[node - 1] > env.now:
-                yield env.timeout(ctx.free[node - 1] - env.now)
+        if ctx is not None:  # copies asked for before this on the GPU's context go first
+            turn = ctx.acquire(node - 1)
+            if turn is not None:
+                yield turn
         t0 = env.now
         self.wait[pu] += t0 - t_req
         bit, also = 1 << node, plan.write_mask
@@ -399,20 +403,21 @@ class _Iteration:
         ends = plan.ends[self.kind[pu]][p]
         last = len(ends) - 1
         boundary = plan.boundary[p]
-        run = ctx.start(node - 1, p, ends, t0) if ctx is not None else None
+        run = Running(p, ends, t0) if ctx is not None else None
         for k, bundle in boundary:
             if k != last:
                 ev = env.timeout(ends[k])
                 ev.callbacks.append(partial(self._produced, bundle))
-                if run is not None:  # a copy may push it back (_hold_context)
-                    run.events.append((k, ev))
-        if ends:
-            final = env.timeout(ends[-1])
-            if run is not None:
-                run.final = final
+                if run is not None:  # a copy may push it back (runtime/contexts.py)
+                    run.events.append([k, ev])
+        final = env.timeout(ends[-1]) if ends else None
+        if run is not None:
+            run.final = final
+            ctx.start(node - 1, run)
+        if final is not None:
             yield final
-        if run is not None and ctx.finish(node - 1).shifts:
-            self.shifted.append((p, run.shifts))
+        if run is not None and ctx.finish(node - 1).resumed:
+            self.shifted.append((p, run))
         self.part_pu[p], self.part_t0[p] = pu, t0
         duration = ends[-1] if ends else 0.0
         self.busy[pu] += duration
@@ -424,25 +429,8 @@ class _Iteration:
         if self.done == len(self.status):
             self._signal(POOL)
 
-    def _hold_context(self, gpu: int, at: float, task: int, end: float) -> None:
-        """A copy holds GPU ``gpu``'s context from ``at`` to ``end``."""
-        moved = self.ctx.hold(gpu, at, task, end)
-        if moved is None:
-            return
-        first, seconds = moved
+    def _stalled(self, gpu: int, seconds: float) -> None:
         self.wait[self.m.n_cpus + gpu] += seconds
-        # The pushed-back tasks' pending events hand their callbacks (the
-        # waiting bundles, the GPU's process) to new events at the new times.
-        run, env = self.ctx.running[gpu], self.env
-        ahead, ends, events = run.base - env.now, run.ends, run.events
-        for i, (k, ev) in enumerate(events):
-            if k >= first and ev.callbacks is not None:  # None: processed already
-                new = env.timeout(max(ends[k] + ahead, 0.0))
-                new.callbacks, ev.callbacks = ev.callbacks, []
-                events[i] = (k, new)
-        new = env.timeout(max(ends[-1] + ahead, 0.0))
-        new.callbacks, run.final.callbacks = run.final.callbacks, []
-        run.final = new
 
     def _fetch(self, d: int, node: int, task: int, p: int, pu: int):
         """Bring datum d to node (deduplicating concurrent requests)."""
@@ -530,22 +518,23 @@ class _Iteration:
         self._book(d, hop, partial(self._record, d, s, hop, task, p, pu, then))
 
     def _book(self, d: int, hop, callback) -> simpy.Event:
-        """Book one copy of d over ``hop`` (see :meth:`_copy`); ``callback(ev)`` when it lands."""
+        """Book one copy of d over ``hop`` (see :meth:`_copy`); ``callback(ev)``
+        when it lands.  A copy that needs a GPU's context is booked when it
+        gets it; the event returned fires when the copy lands."""
+        if hop.ctx >= 0:
+            return self.ctx.copy(hop.ctx, partial(self._book_now, d, hop, callback))
+        return self._book_now(d, hop, callback)
+
+    def _book_now(self, d: int, hop, callback) -> simpy.Event:
         env, free = self.env, self.free
         now = env.now
         start = now
         for name in hop.resources:
             if free[name] > start:
                 start = free[name]
-        if hop.ctx >= 0:  # the copy needs the GPU's context first
-            at, task = self.ctx.available(hop.ctx, now)
-            if at > start:
-                start = at
         end = start + (hop.latency_s + self.nbytes[d] / hop.bandwidth_Bps)  # = hop.seconds()
         for name in hop.resources:
             free[name] = end
-        if hop.ctx >= 0:
-            self._hold_context(hop.ctx, at, task, end)
         ev = env.timeout(end - now, (start, end))
         ev.callbacks.append(callback)
         return ev

@@ -40,6 +40,7 @@ def stuck_message(it) -> str:
                             "cannot finish")
     return "the schedule stopped before every partition ran"
 
+
 def iteration_result(it, step: int) -> IterationResult:
     """The records of a finished iteration (``it``: the engine's iteration state)."""
     makespan = float(it.env.now)
@@ -58,11 +59,12 @@ def iteration_result(it, step: int) -> IterationResult:
     start = part_t0[part] + offset
     # The SimPy timeouts' sums: a task starts exactly when its predecessor ends.
     end = part_t0[part] + np.where(on_gpu, plan.offset_end["gpu"], plan.offset_end["cpu"])
-    for p, shifts in it.shifted:  # tasks pushed back by copies holding the context
-        for k, seconds in shifts:
-            moved = plan.tasks[p][k:]
-            start[moved] += seconds
-            end[moved] += seconds
+    for p, run in it.shifted:  # tasks pushed back by copies holding the context
+        tasks = plan.tasks[p]
+        end[tasks] = run.times
+        start[tasks[1:]] = run.times[:-1]
+        for k, t in run.resumed.items():
+            start[tasks[k]] = t
     driver = np.bincount(task_pu[on_gpu] - it.m.n_cpus, weights=plan.launch_s[on_gpu],
                          minlength=it.m.n_gpus)
     return IterationResult(
