@@ -71,12 +71,15 @@ class Running:
 class Contexts:
     """The execution contexts of ``n_gpus`` GPUs for one iteration.
 
-    stalled(gpu, seconds): told each time a GPU's running partition has
-    waited ``seconds`` for copies (the engine counts it as transfer wait).
+    wait: the engine's transfer-wait seconds per PU, GPU ``g`` at index
+    ``first_gpu + g``; each stall of a GPU's partition is added there.  (A
+    plain list, not a callback into the engine: the iteration's state would
+    then hold itself in a cycle, which outlives the iteration.)
     """
 
-    def __init__(self, env: simpy.Environment, n_gpus: int, stalled) -> None:
-        self.env, self.stalled = env, stalled
+    def __init__(self, env: simpy.Environment, n_gpus: int, wait: list[float],
+                 first_gpu: int) -> None:
+        self.env, self.wait, self.first_gpu = env, wait, first_gpu
         self.busy = [False] * n_gpus  # held by a copy or by the GPU's partition
         self.queue: list[deque] = [deque() for _ in range(n_gpus)]
         self.running: list[Running | None] = [None] * n_gpus
@@ -184,7 +187,7 @@ class Contexts:
     def _resume(self, gpu: int) -> None:
         run, env = self.running[gpu], self.env
         now, ends, times = env.now, run.ends, run.times
-        self.stalled(gpu, now - run.stall_at)
+        self.wait[self.first_gpu + gpu] += now - run.stall_at
         run.resumed[run.resume] = now
         before = ends[run.resume - 1]  # the remaining tasks keep their durations
         for k in range(run.resume, len(ends)):

@@ -138,17 +138,15 @@ class _Iteration:
         self.sleeping: dict[int, bool] = {}  # pu -> woken by any change (True) / own only
         self.inflight: dict[tuple[int, int], simpy.Event] = {}
         self.stolen: set[int] = set()
-        # Exclusive contexts (runtime/contexts.py): None where copies and kernels overlap.
-        self.ctx = (Contexts(self.env, self.m.n_gpus, self._stalled)
-                    if self.m.exclusive_contexts else None)
-        if self.ctx is None:  # every copy is booked when it is asked for
-            self._book = self._book_now
         self.shifted: list[tuple[int, Running]] = []  # partitions a stall split
         self.transfers: list[tuple] = []  # one row per copy (runtime.transfers)
         self.steals_tried = self.steals_ok = 0
         n_pus = len(engine.pus)
         self.busy = [0.0] * n_pus
         self.wait = [0.0] * n_pus
+        # Exclusive contexts (runtime/contexts.py): None where copies and kernels overlap.
+        self.ctx = (Contexts(self.env, self.m.n_gpus, self.wait, self.m.n_cpus)
+                    if self.m.exclusive_contexts else None)
         # Where and when each partition's tasks began: task times follow from
         # the plan's offsets at the end, so the hot loop stores two numbers.
         self.part_pu = [-1] * n
@@ -428,9 +426,6 @@ class _Iteration:
         pol.partition_finished(pu, p, env.now, duration)
         if self.done == len(self.status):
             self._signal(POOL)
-
-    def _stalled(self, gpu: int, seconds: float) -> None:
-        self.wait[self.m.n_cpus + gpu] += seconds
 
     def _fetch(self, d: int, node: int, task: int, p: int, pu: int):
         """Bring datum d to node (deduplicating concurrent requests)."""
