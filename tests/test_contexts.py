@@ -4,6 +4,9 @@ rest of its partition back, first come first served."""
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 from test_runtime_helpers import R, TableCosts, W, replay_check
@@ -11,6 +14,7 @@ from test_runtime_helpers import R, TableCosts, W, replay_check
 from simsched.errors import ConfigError
 from simsched.machine.profile import load_profile
 from simsched.policies.static import StaticPolicy
+from simsched.runtime import engine as engine_module
 from simsched.runtime.engine import Engine
 from simsched.runtime.machine import Link, Machine
 from simsched.runtime.tasks import GraphBuilder
@@ -171,3 +175,29 @@ def test_profile_key_and_the_p2p_refusal(tmp_path):
     with pytest.raises(ConfigError, match="exclusive contexts"):
         Machine("m", 0, 2, (Link("l", 1e9, 0.0, (0, 1)),), True, 1e9, 0.0,
                 exclusive_contexts=True)
+
+
+@pytest.mark.parametrize("exclusive_contexts", [False, True])
+def test_an_iteration_state_is_freed_without_the_cycle_collector(monkeypatch, exclusive_contexts):
+    """The settled collector (runtime/heap.py) would freeze, not free, an
+    iteration state caught in a reference cycle: the memory of a full run."""
+    made = []
+    init = engine_module._Iteration.__init__
+
+    def tracked(self, *args):
+        init(self, *args)
+        made.append(weakref.ref(self))
+
+    monkeypatch.setattr(engine_module._Iteration, "__init__", tracked)
+    eng = Engine(exclusive(exclusive_contexts), StaticPolicy(partitions={0: 0, 1: 0, 2: 1}),
+                 TableCosts({"k": 1e-3}), np.random.default_rng(0))
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(3):
+            eng.run_iteration(steal_like_graph())
+        assert eng.results[-1].transfer_wait_s[0] > 0.0 or not exclusive_contexts
+        assert [r() is None for r in made[:-1]] == [True, True]
+    finally:
+        if enabled:
+            gc.enable()

@@ -34,6 +34,7 @@ from __future__ import annotations
 from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass, field
+from functools import partial
 
 import simpy
 
@@ -92,7 +93,9 @@ class Contexts:
         event, or one that fires when it lands (a copy that had to wait)."""
         if not self.busy[gpu]:
             self.busy[gpu] = True
-            return self._issue(gpu, issue, None)
+            ev = issue()
+            ev.callbacks.append(partial(self._landed, gpu, None))
+            return ev
         landed = simpy.Event(self.env)
         self.queue[gpu].append((_COPY, issue, landed))
         run = self.running[gpu]
@@ -100,16 +103,12 @@ class Contexts:
             self._plan_stall(gpu)  # (a stalled GPU plans its next stall when it resumes)
         return landed
 
-    def _issue(self, gpu: int, issue, landed: simpy.Event | None) -> simpy.Event:
-        ev = issue()
-        ev.callbacks.append(lambda _e: self._landed(gpu, landed))
-        return ev
-
-    def _landed(self, gpu: int, landed: simpy.Event | None) -> None:
+    def _landed(self, gpu: int, landed: simpy.Event | None, _event=None) -> None:
         if landed is not None and landed.callbacks:  # someone waits on it
             landed.succeed()
         self.busy[gpu] = False
-        self._serve(gpu)
+        if self.queue[gpu]:
+            self._serve(gpu)
 
     # -- the GPU's partitions ---------------------------------------------------
     def acquire(self, gpu: int) -> simpy.Event | None:
@@ -134,7 +133,8 @@ class Contexts:
         task ran)."""
         run, self.running[gpu] = self.running[gpu], None
         self.busy[gpu] = False
-        self._serve(gpu)
+        if self.queue[gpu]:
+            self._serve(gpu)
         return run
 
     def _serve(self, gpu: int) -> None:
@@ -144,7 +144,7 @@ class Contexts:
         self.busy[gpu] = True
         entry = queue.popleft()
         if entry[0] == _COPY:
-            self._issue(gpu, entry[1], entry[2])
+            entry[1]().callbacks.append(partial(self._landed, gpu, entry[2]))
         elif entry[0] == _START:
             entry[1].succeed()
         else:
