@@ -32,7 +32,7 @@ def partition_runs(tables: RunTables, iteration: int) -> dict[str, np.ndarray]:
 
     A run is a stretch of a partition's tasks back to back on one PU: a
     partition whose remaining tasks waited for a copy holding its GPU's
-    context (``runtime/contexts.py``) shows as two runs with the gap between.
+    context (``runtime/contexts.py``) shows as several runs, split at the gaps.
     """
     t = tables.tasks
     sel = t["iteration"] == iteration
