@@ -63,7 +63,7 @@ def replay_check(result, machine, graph, initial_nodes=None):
         assert graph.can_cpu[t] if kind == "cpu" else graph.can_gpu[t]
     for p in range(len(pus)):
         idx = np.flatnonzero(pu == p)
-        order = idx[np.argsort(start[idx], kind="stable")]
+        order = idx[np.lexsort((end[idx], start[idx]))]  # a task of no duration first
         assert np.all(start[order[1:]] >= end[order[:-1]] - eps), f"PU {p} overlaps"
     scalar = {name for name, sc in zip(graph.data_names, graph.data_scalar, strict=True) if sc}
     valid = {name: set(initial_nodes.get(name, {HOST}) if initial_nodes else {HOST})
