@@ -54,7 +54,6 @@ class Running:
     before them ends).
     """
 
-    partition: int
     ends: list[float]  # cumulative task durations from the partition's start
     t0: float
     times: list[float] = field(default_factory=list)

@@ -401,7 +401,7 @@ class _Iteration:
         ends = plan.ends[self.kind[pu]][p]
         last = len(ends) - 1
         boundary = plan.boundary[p]
-        run = Running(p, ends, t0) if ctx is not None else None
+        run = Running(ends, t0) if ctx is not None else None
         for k, bundle in boundary:
             if k != last:
                 ev = env.timeout(ends[k])
