@@ -72,6 +72,17 @@ def test_save_png_and_svg(run_dir):
     assert "<svg" in files[1].read_text()[:500]
 
 
+def test_a_rerun_replaces_the_chart_of_another_iteration(run_dir, tmp_path):
+    from simsched.experiments.figures import draw_gantt
+
+    for name in ("gantt-7.png", "gantt-7.svg", "gantt-1.png", "notes.txt"):
+        (tmp_path / name).write_bytes(b"old")
+    files = draw_gantt(run_dir, 1, tmp_path)
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["gantt-1.png", "gantt-1.svg",
+                                                          "notes.txt"]
+    assert files[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_bad_iteration(run_dir):
     with pytest.raises(ConfigError, match="out of range"):
         save_gantt(run_dir, 5)

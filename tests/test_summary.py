@@ -67,6 +67,7 @@ def test_fig3_metrics_by_hand():
     assert m["iterations_no_collision"] == 2
     assert m["worst_efficiency"] == pytest.approx(0.25)
     assert (m["worst_iteration"], m["pairs_at_worst"], m["max_pairs"]) == (2, 60, 60)
+    assert m["pairs_at_end"] == 0 and m["end_speedup"] == pytest.approx(5.5)  # < 10 iterations
     assert m["cpu1_time_s"] == pytest.approx(3.8)
     assert m["gpu_time_s"] == pytest.approx(2.0)
 
@@ -90,6 +91,8 @@ def test_simulated_values_and_relative_errors():
     # "at least 50 %": 25 % misses however small the relative error would look
     assert v["fig3_gpu8_worst_efficiency"]["kind"] == "at_least"
     assert v["fig3_gpu8_worst_efficiency"]["meets"] is False
+    assert v["fig3_gpu8_worst_iteration"]["simulated"] == 2.0  # far from 260
+    assert v["fig3_gpu8_worst_iteration"]["meets"] is False
     json.dumps(s, allow_nan=False)  # summary.json never holds a NaN
 
 
@@ -120,7 +123,14 @@ def test_every_claim_holds_on_the_hand_made_results():
     assert coop["sum"] == pytest.approx(25.5) and coop["gpu4_cpu4_priority"] == pytest.approx(29)
 
 
+def still_colliding_at_end():
+    fig3 = hand_made()["fig3"]
+    return {"fig3": PartData(fig3.makespans, np.array([0, 10, 60, 1]))}
+
+
 @pytest.mark.parametrize("over, claim", [
+    pytest.param(still_colliding_at_end(), "fig3_objects_separate_at_end",
+                 id="one pair left at the last iteration"),
     pytest.param({"fig4b-small": fig4b(3.0, 1.9, 2.0, 1.0)},
                  "fig4b_small_stealing_beats_static_and_rr", id="static beats stealing on small"),
     pytest.param({"fig4b-large": fig4b(3.5, 2.0, 3.0, 1.0)}, "fig4b_large_stealing_loses",

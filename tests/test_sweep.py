@@ -518,3 +518,31 @@ def test_a_finished_sweep_reruns_without_its_trace(tiny, tmp_path, cache_dir):
     again = sweep(plan, tmp_path / "out", jobs=1, progress=False)
     assert again.ran == [] and sorted(again.skipped) == sorted(first.ran)
     assert not (cache_dir / "traces").exists()
+
+
+def test_the_modules_left_out_of_the_code_fingerprint_never_run_in_a_sweep(tiny, tmp_path):
+    """Editing a module that only reads finished results (the report, the
+    figures) keeps a sweep's points; that is safe only while the sweep itself
+    never imports one of them."""
+    import subprocess
+    import sys
+
+    import simsched
+    from simsched.experiments.sweep_index import READERS_ONLY
+
+    root = Path(simsched.__file__).parent
+    assert all((root / rel).is_file() for rel in READERS_ONLY)
+    script = (
+        "import json, sys\n"
+        "from simsched.experiments.sweep import plan_sweep, sweep\n"
+        f"plan = plan_sweep({str(tiny)!r}, gpus=[1, 2], cpus=[0, 2], machines=[{MACHINE!r}],\n"
+        "                  policies=['work_stealing', 'priority_stealing', 'heft'])\n"
+        f"sweep(plan, {str(tmp_path / 'out')!r}, jobs=1, progress=False)\n"
+        "print(json.dumps(sorted(m.__name__ for m in list(sys.modules.values())\n"
+        "                        if m.__name__.startswith('simsched'))))\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          check=True)
+    loaded = set(json.loads(done.stdout.splitlines()[-1]))
+    assert "simsched.runtime.engine" in loaded  # the sweep did run
+    readers = {"simsched." + rel[:-3].replace("/", ".") for rel in READERS_ONLY}
+    assert loaded.isdisjoint(readers)

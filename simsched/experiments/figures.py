@@ -228,7 +228,15 @@ def _draw_links(parts: dict[str, PartData]):
 
 
 def draw_gantt(run_dir: str | Path, iteration: int, folder: str | Path) -> list[Path]:
-    """The Gantt chart of ``iteration`` of a results folder, into ``folder``."""
+    """The Gantt chart of ``iteration`` of a results folder, into ``folder``.
+
+    The charts of other iterations are removed from ``folder``: a rerun into
+    a reproduce folder whose least efficient iteration has moved would
+    otherwise leave a chart of an earlier model beside the current one."""
     from simsched.experiments.gantt import save_gantt
 
-    return save_gantt(run_dir, iteration, Path(folder) / f"gantt-{iteration}")
+    stem = f"gantt-{iteration}"
+    for old in Path(folder).glob("gantt-*"):
+        if old.stem != stem and old.suffix in (".png", ".svg"):
+            old.unlink()
+    return save_gantt(run_dir, iteration, Path(folder) / stem)

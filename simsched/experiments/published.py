@@ -52,6 +52,10 @@ VALUES: tuple[PublishedValue, ...] = (
         kind="at_least",
     ),
     PublishedValue(
+        "fig3_gpu8_worst_iteration", "fig3", 260.0, "iteration",
+        "§6.1: 'we still get at least a 50% efficiency (at iteration 260)'",
+    ),
+    PublishedValue(
         "fig3_gpu8_average_speedup", "fig3", 5.3, "x",
         "§6.1: 'an average speedup of 4.4, to be compared with 5.3 obtained for the "
         "homogeneous scene (Fig. 3)'",
@@ -79,6 +83,15 @@ VALUES: tuple[PublishedValue, ...] = (
 )
 
 CLAIMS: tuple[PublishedClaim, ...] = (
+    PublishedClaim(
+        "fig3_objects_separate_at_end", "fig3",
+        "the objects are separated again at the end of the run (no colliding pair), where the "
+        "8-GPU speedup is back close to 7",
+        "§6.1: 'the number of collisions increases reaching 60 pairs of colliding objects, "
+        "before the objects start to separate from each other' and 'when objects are not "
+        "colliding (beginning and end of the simulation) the speedup (relative to one GPU) is "
+        "close to 7 with 8 GPUs'",
+    ),
     PublishedClaim(
         "fig4b_small_stealing_beats_static_and_rr", "fig4b",
         "small blocks: standard work stealing is faster than static partitioning and round-robin",

@@ -23,7 +23,7 @@ def _num(v: Any, unit: str = "") -> str:
         return f"{v:.4g} s"
     if unit == "fraction":
         return f"{v:.0%}"
-    if unit == "pairs":
+    if unit in ("pairs", "iteration"):
         return f"{v:.0f}"
     return f"{v:.3g}"
 

@@ -9,7 +9,8 @@ results and check every number.  Definitions (the paper's wording, §6):
   step; the *average speedup* is the mean of that curve; *no collision*
   means the steps whose trace has no interacting pair; *efficiency* is the
   speedup divided by the GPU count, its *worst point* the minimum over the
-  iterations.
+  iterations; the *end* of the run is its last :data:`END_ITERATIONS`
+  iterations (the paper's "end of the simulation").
 * *time per iteration*: the mean makespan over the run (§6.1's "average
   CPU sequential time").
 * Fig 5 *speedup*: mean time on one CPU core over the mean time of the mix.
@@ -34,6 +35,9 @@ SUMMARY_FORMAT = "simsched-summary"
 SUMMARY_VERSION = 1
 #: The fidelity goal of the reproduction: each published number within 10 %.
 TOLERANCE = 0.10
+#: Iterations over which the speedup at the end of a Fig 3 run is averaged
+#: (§6.1 names the end of the simulation, not a length).
+END_ITERATIONS = 10
 
 
 @dataclass
@@ -87,6 +91,8 @@ def fig3_metrics(data: PartData, machine: str = FIG3_MACHINE, gpus: int = 8) -> 
         "pairs_at_worst": int(pairs[worst]),
         "efficiency_p5": float(np.percentile(sp, 5) / gpus),
         "max_pairs": int(np.max(data.pairs)) if len(data.pairs) else 0,
+        "pairs_at_end": int(pairs[-1]),
+        "end_speedup": float(sp[-END_ITERATIONS:].mean()),
     }
     cpu = Point(machine, 0, 1, "work_stealing")
     if cpu.key in data.makespans:
@@ -116,6 +122,7 @@ def simulated_values(parts: dict[str, PartData]) -> dict[str, float | None]:
         "fig3_gpu8_time": f3["gpu_time_s"],
         "fig3_gpu8_speedup_no_collision": f3["speedup_no_collision"],
         "fig3_gpu8_worst_efficiency": f3["worst_efficiency"],
+        "fig3_gpu8_worst_iteration": float(f3["worst_iteration"]),
         "fig3_gpu8_average_speedup": f3["average_speedup"],
         "fig3_max_colliding_pairs": float(f3["max_pairs"]),
         "heterogeneous_gpu8_average_speedup": het["average_speedup"],
@@ -154,12 +161,17 @@ def evaluate_claims(parts: dict[str, PartData]) -> dict[str, dict[str, Any]]:
             ps = f"{m}.{g}g{c}c.priority_stealing"
             if ws in f5d.makespans and ps in f5d.makespans:
                 mixes[f"{g}g{c}c"] = {"work_stealing": f5[ws], "priority_stealing": f5[ps]}
-    hom = fig3_metrics(parts["fig3"])["average_speedup"]
+    f3 = fig3_metrics(parts["fig3"])
+    hom = f3["average_speedup"]
     het = fig3_metrics(parts["heterogeneous"])["average_speedup"]
     cpu4, gpu4 = f5[f"{m}.0g4c.work_stealing"], f5[f"{m}.4g0c.work_stealing"]
     mix_ps, mix_ws = f5[f"{m}.4g4c.priority_stealing"], f5[f"{m}.4g4c.work_stealing"]
     others = [p for p in FIG4B_POLICIES if p != "affinity_stealing"]
     results = {
+        "fig3_objects_separate_at_end": (
+            f3["pairs_at_end"] == 0,
+            {"pairs_at_end": f3["pairs_at_end"], "max_pairs": f3["max_pairs"],
+             f"speedup_last_{END_ITERATIONS}_iterations": f3["end_speedup"]}),
         "fig4b_small_stealing_beats_static_and_rr": (
             small["work_stealing"] < min(small["static_partition"], small["round_robin"]),
             {"mean_time_s": small}),

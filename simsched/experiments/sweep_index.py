@@ -53,14 +53,28 @@ def point_fingerprint(run: ResolvedRun) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
+#: Modules that only read finished results (the summary, the report, the
+#: figures, the exports) and the command line, whose choices reach a point
+#: through its resolved config: editing them cannot change a point's result,
+#: so it does not rerun the sweeps.  Relative to the package folder.
+READERS_ONLY = frozenset({
+    "experiments/summary.py", "experiments/published.py", "experiments/report.py",
+    "experiments/figures.py", "experiments/gantt.py", "experiments/export.py",
+})
+
+
 @lru_cache(maxsize=1)
 def code_fingerprint() -> str:
     """A digest of the simulator's Python sources: any change to the code
-    that computes a result may change the result."""
+    that computes a result may change the result (:data:`READERS_ONLY` is
+    left out)."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode())
+        rel = path.relative_to(root).as_posix()
+        if rel in READERS_ONLY:
+            continue
+        h.update(rel.encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:20]
 
