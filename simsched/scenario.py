@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -185,13 +186,14 @@ class Scenario:
         return out
 
     def with_overrides(self, *, scale: float | None = None, steps: int | None = None) -> Scenario:
-        """A copy with another ``scale`` (applied to particle counts) or step count."""
+        """A copy with another ``scale`` (applied to particle counts) or step count
+        (the ``--scale`` and ``--steps`` flags: a bad value is blamed on them)."""
         out = self
         if steps is not None:
-            _check_int(self.source, "time.steps", steps, lo=1)
+            _check_int("--steps", None, steps, lo=1)
             out = dataclasses.replace(out, time=dataclasses.replace(out.time, steps=steps))
         if scale is not None:
-            _check_float(self.source, "scale", scale, lo=0.0, lo_open=True, hi=1.0)
+            _check_float("--scale", None, scale, lo=0.0, lo_open=True, hi=1.0)
             out = dataclasses.replace(out, scale=scale)
         return out
 
@@ -222,6 +224,18 @@ def load_scenario(path: str | Path, *, scale: float | None = None,
     return scenario_from_dict(data, source=source).with_overrides(scale=scale, steps=steps)
 
 
+#: A scenario's name becomes a folder name (trace cache, results): one path
+#: component that is not hidden, at most 100 characters.
+_NAME = re.compile(r"[^/\\\x00-\x1f.][^/\\\x00-\x1f]{0,99}")
+
+
+def _check_name(source: str, name: str) -> str:
+    if not _NAME.fullmatch(name):
+        raise ConfigError(source, "name", "must be a file name (1-100 characters, no '/' or "
+                          f"'\\', not starting with '.'), got {name!r}")
+    return name
+
+
 def scenario_from_dict(data: dict[str, Any], *, source: str = "<scenario>") -> Scenario:
     """Build a validated :class:`Scenario` from parsed TOML data."""
     top = dict(data)
@@ -236,7 +250,7 @@ def scenario_from_dict(data: dict[str, Any], *, source: str = "<scenario>") -> S
         raise ConfigError(source, "scene.kind", f"must be one of {list(SCENE_KINDS)}, got {kind!r}")
     experiment = _table(source, "experiment", top.get("experiment", {}))
     return Scenario(
-        name=_typed(source, "name", top.get("name", "scenario"), str),
+        name=_check_name(source, _typed(source, "name", top.get("name", "scenario"), str)),
         description=_typed(source, "description", top.get("description", ""), str),
         seed=_check_int(source, "seed", top.get("seed", 2010), lo=0),
         scale=_check_float(source, "scale", top.get("scale", 1.0), lo=0.0, lo_open=True, hi=1.0),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from test_policy_helpers import AffineCosts, check_iteration, gtx295_like, scene_graph
 from test_runtime_helpers import replay_check
@@ -44,6 +44,11 @@ def run(policy: str, machine, graphs, seed: int, **options):
 @pytest.mark.parametrize("policy", OURS)
 @settings(max_examples=12, deadline=None)
 @given(scene=scenes(), machine=machines(), seed=st.integers(0, 2**16))
+# Round-robin copies a dot product out the moment its producer ends; the copy's
+# recorded start (its end less latency and bytes) had rounded one ulp before
+# that end, which the replay read as a copy from a stale node.
+@example(scene=([100, 100, 100, 100, 2460, 100, 100, 100], [[(4, 5)]], 2),
+         machine=gtx295_like(2, 4), seed=0)
 def test_schedule_is_valid_and_reproducible(policy, scene, machine, seed):
     particles, contacts, iters = scene
     graphs = [scene_graph(particles, c, iters, step=k) for k, c in enumerate(contacts)]

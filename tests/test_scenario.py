@@ -100,7 +100,7 @@ def test_file_errors_name_the_file(tmp_path):
     bad.write_text("[scene\nkind = 1")
     with pytest.raises(ConfigError, match="bad.toml: not valid TOML"):
         load_scenario(bad)
-    with pytest.raises(ConfigError, match="scale: must be <= 1"):
+    with pytest.raises(ConfigError, match="--scale: must be <= 1"):
         load_scenario("scenarios/falling-objects.toml", scale=2.0)
 
 

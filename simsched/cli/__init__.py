@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as done:  # --help, --version (0) or a usage error (2, printed)
         return done.code if isinstance(done.code, int) else 2
     if not getattr(args, "func", None):
-        parser.print_help()
+        print(f"simsched: error: a COMMAND is required: {', '.join(SUBCOMMAND_MODULES)} (see "
+              "simsched --help)", file=sys.stderr)
         return 2
     try:
         return int(args.func(args) or 0)

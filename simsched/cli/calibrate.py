@@ -53,8 +53,11 @@ def run(args: argparse.Namespace) -> int:
         merge,
     )
     from simsched.errors import ConfigError
+    from simsched.experiments.results import check_writable
     from simsched.machine.profile import models_dir
 
+    if args.seed < 0:
+        raise ConfigError("--seed", None, f"must be an integer >= 0, got {args.seed}")
     if args.merge:
         if args.quick:
             raise ConfigError("command line", "--quick", "not with --merge (nothing is timed)")
@@ -66,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or models_dir() / "calibration" / f"{slug}.json"
     if out.exists() and out.is_dir():
         raise ConfigError(str(out), None, "is a folder, expected a calibration file path")
+    check_writable(out.parent)  # before minutes of timing, not after
     if not args.merge:
         plan = default_plan(quick=args.quick)
 

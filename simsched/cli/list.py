@@ -52,8 +52,8 @@ def _short(path: Path) -> str:
 
 def _description(path: Path) -> str:
     try:
-        return str(tomllib.loads(path.read_text()).get("description", ""))
-    except (OSError, tomllib.TOMLDecodeError):
+        return str(tomllib.loads(path.read_text(encoding="utf-8")).get("description", ""))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return "(unreadable: simsched validate it)"
 
 

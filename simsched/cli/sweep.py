@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     if args.address and args.executor != "dask":
         raise ConfigError("--address", None, "is the dask scheduler's address: add "
                           "--executor dask (the local executor has no address)")
-    machines = split_list("--machine", args.machine) if args.machine else [None]
+    machines = split_list("--machine", args.machine) if args.machine is not None else [None]
     policies = split_list("--policy", args.policy)
     points = plan_sweep(args.scenario, gpus=parse_counts("--gpus", args.gpus),
                         cpus=parse_counts("--cpus", args.cpus), policies=policies,

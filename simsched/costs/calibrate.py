@@ -373,6 +373,10 @@ def merge(docs: list[dict], sources: list[str] | None = None) -> dict:
                     best[int(row[0])] = row
         points = [Measurement(int(r[0]), float(r[1]), float(r[2]), int(r[3]), int(r[3]))
                   for r in best.values()]
+        if len(points) < 2:  # a model is refitted on the stored points alone
+            raise ConfigError(", ".join(sources), f"kinds.{kind}.points",
+                              f"needs at least 2 stored sizes to refit the model, found "
+                              f"{len(points)}")
         kinds[kind] = _kind_entry(kind, points)
     missing = [k for k in base.get("missing_kinds", []) if k not in kinds]
     runs = sum(int(d.get("merged_runs", 1)) for d in docs)

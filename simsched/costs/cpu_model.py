@@ -133,9 +133,11 @@ def parse_fit(kind: str, raw: dict, source: str) -> KindFit:
         if raw["form"] == "loglog":
             sizes = tuple(float(s) for s in raw["sizes"])
             secs = tuple(float(s) for s in raw["seconds"])
-            ok = len(sizes) == len(secs) >= 2 and min(sizes) > 0 and min(secs) > 0
+            ok = (len(sizes) == len(secs) >= 2 and min(sizes) > 0 and min(secs) > 0
+                  and bool(np.isfinite(sizes + secs).all()))
             if not ok or np.any(np.diff(sizes) <= 0) or np.any(np.diff(secs) < 0):
-                raise ConfigError(source, key, "knots must be positive, sizes increasing, "
+                raise ConfigError(source, key, "knots must be positive and finite, sizes "
+                                  "increasing, "
                                   "seconds non-decreasing, at least two")
             return KindFit(kind, "loglog", (), sizes, secs)
     except (KeyError, TypeError, ValueError) as err:
@@ -157,7 +159,10 @@ def parse_cpu_model(data: dict, source: str) -> CpuModel:
         if not isinstance(entry, dict) or "model" not in entry:
             raise ConfigError(source, f"kinds.{kind}.model", "missing key")
         fits[kind] = parse_fit(kind, entry["model"], source)
-    return CpuModel(fits=fits, machine=dict(data.get("machine", {})), source=source)
+    machine = data.get("machine", {})
+    if not isinstance(machine, dict):
+        raise ConfigError(source, "machine", f"must be an object, got {machine!r}")
+    return CpuModel(fits=fits, machine=dict(machine), source=source)
 
 
 def default_calibration_path() -> Path:

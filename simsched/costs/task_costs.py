@@ -21,10 +21,14 @@ for the same few hundred distinct tasks millions of times.
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from simsched.costs.cpu_model import CpuModel
 from simsched.costs.gpu_model import WorkLike, gpu_seconds, host_launch_seconds
 from simsched.costs.gpu_work import gpu_work
-from simsched.errors import ScheduleError
+from simsched.errors import ConfigError, ScheduleError
 from simsched.machine.profile import MachineProfile
 
 
@@ -66,8 +70,14 @@ class TaskCosts:
         key = (kind, size)
         t = self._cpu.get(key)
         if t is None:
-            t = self._cpu[key] = (self.cpu_model.seconds(kind, size)
-                                  * self.machine.cpu.speed_factor / self.host_speed)
+            with np.errstate(over="ignore", invalid="ignore"):  # checked just below
+                t = (self.cpu_model.seconds(kind, size) * self.machine.cpu.speed_factor
+                     / self.host_speed)
+            if not math.isfinite(t):  # the runtime reads inf as "no implementation"
+                raise ConfigError(self.cpu_model.source, f"kinds.{kind}.model",
+                                  f"gives {t} s for size {size} on {self.machine.source}'s CPU "
+                                  "(its numbers overflow)")
+            self._cpu[key] = t
         return t
 
     def gpu_s(self, kind: str, size: int, work: WorkLike | None = None) -> float:
@@ -81,14 +91,22 @@ class TaskCosts:
         key = (kind, size)
         t = self._gpu.get(key)
         if t is None:
-            t = self._gpu[key] = gpu_seconds(kind, size, gpu_work(kind, size),
-                                             self._gpu_spec(kind), self.readback_latency_s,
-                                             self.completion_latency_s)
+            t = self._gpu[key] = self._finite(
+                gpu_seconds(kind, size, gpu_work(kind, size), self._gpu_spec(kind),
+                            self.readback_latency_s, self.completion_latency_s), kind, size)
         return t
 
     def launch_s(self, kind: str) -> float:
         """Launch overhead of one call of ``kind``: its driver core is busy, the GPU waits."""
-        return host_launch_seconds(kind, self._gpu_spec(kind)) / self.host_speed
+        return self._finite(host_launch_seconds(kind, self._gpu_spec(kind)) / self.host_speed,
+                            kind, None)
+
+    def _finite(self, t: float, kind: str, size: int | None) -> float:
+        if not math.isfinite(t):  # the runtime reads inf as "no implementation"
+            what = "a launch" if size is None else f"size {size}"
+            raise ConfigError(self.machine.source, "gpu", f"kernel {kind} gives {t} s for "
+                              f"{what} on this GPU (the profile's numbers overflow)")
+        return t
 
     def _gpu_spec(self, kind: str):
         if self.machine.gpu is None:

@@ -328,11 +328,22 @@ def export_run(run: str | Path | RunTables, fmt: str, out: str | Path | None = N
     if fmt not in FORMATS:
         raise ConfigError("--format", None, f"must be one of {list(FORMATS)}, got {fmt!r}")
     tables = run if isinstance(run, RunTables) else load_run(run)
+    folder = None
+    if not isinstance(run, RunTables):
+        folder = Path(run).parent if Path(run).is_file() else Path(run)
+        if iterations is None and not tables.task_iterations:
+            raise ConfigError(str(folder / "tasks.csv"), None, "no iteration has task records "
+                              "(rerun with --tasks all or a list of iterations)")
     if out is None:
-        if isinstance(run, RunTables):
+        if folder is None:
             raise ConfigError("--out", None, "needed when exporting an in-memory run")
-        out = Path(run) / ("trace.json" if fmt == "chrome" else "trace.paje")
+        out = folder / ("trace.json" if fmt == "chrome" else "trace.paje")
     out = Path(out)
+    if out.is_dir():
+        raise ConfigError(str(out), None, "is a folder; --out names the trace file to write")
+    if folder is not None and out.resolve().parent == folder.resolve() and (
+            out.name == "run.json" or out.suffix == ".csv"):
+        raise ConfigError(str(out), None, "is one of the run's own files; choose another --out")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     if fmt == "chrome":

@@ -302,7 +302,43 @@ def load_run(path: str | Path) -> RunTables:
                          ("transfers", [f.name for f in fields(TransferRecord)]),
                          ("decisions", [f.name for f in fields(Decision)])):
         tables[name] = read_csv(folder / f"{name}.csv", header)
+    _check_tables(folder, tables)
     return RunTables(meta, **tables)
+
+
+#: The columns a reader computes with, by table: they must be numbers.
+NUMERIC_COLUMNS = {
+    "iterations": ("makespan_s",),
+    "tasks": ("iteration", "task", "partition", "obj", "pu", "start_s", "end_s", "transfers"),
+    "transfers": tuple(f.name for f in fields(TransferRecord) if f.type in ("int", "float")),
+    "decisions": tuple(f.name for f in fields(Decision) if f.type in ("int", "float")),
+}
+
+
+def _check_tables(folder: Path, tables: dict[str, dict[str, np.ndarray]]) -> None:
+    """ConfigError naming the file and column of a damaged results table: a
+    column missing or holding something other than numbers, a makespan that
+    is not finite, a task record of an iteration the run does not have."""
+    for name, columns in NUMERIC_COLUMNS.items():
+        table, path = tables[name], folder / f"{name}.csv"
+        for col in columns:
+            values = table.get(col)
+            if values is None:
+                raise ConfigError(str(path), col, "column missing (a damaged results folder)")
+            if len(values) and values.dtype.kind not in "iuf":
+                raise ConfigError(str(path), col, "holds values that are not numbers (a "
+                                  "damaged results folder)")
+    makespans = tables["iterations"]["makespan_s"]
+    if not np.isfinite(makespans).all():
+        first = int(np.flatnonzero(~np.isfinite(makespans))[0])
+        raise ConfigError(str(folder / "iterations.csv"), "makespan_s",
+                          f"not finite at iteration {first}")
+    for name in ("tasks", "transfers"):
+        its = tables[name]["iteration"]
+        if len(its) and (its.min() < 0 or its.max() >= len(makespans)):
+            raise ConfigError(str(folder / f"{name}.csv"), "iteration",
+                              f"refers to iteration {int(its.max())} of a run of "
+                              f"{len(makespans)} iterations (a damaged results folder)")
 
 
 def tables_of(result: RunResult, iterations: list[int] | None = None) -> RunTables:
@@ -331,8 +367,11 @@ def read_csv(path: Path, header: list[str] | tuple[str, ...] | None) -> dict[str
         if header is None:
             raise ConfigError(str(path), None, "missing from the results folder")
         return {k: np.zeros(0) for k in header}
-    with open(path, newline="") as fh:
-        return _columns(fh, header)
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            return _columns(fh, header)
+    except (ValueError, csv.Error) as err:  # a row of the wrong length, a damaged file
+        raise ConfigError(str(path), None, f"malformed table ({err})") from None
 
 
 def _csv_to(fh, rows: list[dict], header: list[str] | None) -> None:
@@ -354,6 +393,9 @@ def _columns(fh, header) -> dict[str, np.ndarray]:
     reader = csv.reader(fh)
     names = next(reader, None) or list(header or [])
     rows = list(reader)
+    for i, row in enumerate(rows):
+        if len(row) != len(names):
+            raise ValueError(f"row {i + 1} has {len(row)} fields, the header {len(names)}")
     cols = list(zip(*rows, strict=True)) if rows else [()] * len(names)
     return {n: _typed(c) for n, c in zip(names, cols, strict=True)}
 

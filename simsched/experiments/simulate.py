@@ -114,6 +114,9 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
     :data:`DEFAULT_MACHINE` / :data:`DEFAULT_POLICY`, every GPU of the machine,
     and no CPU worker on a GPU machine (all cores on a CPU-only one).
     """
+    for flag, value in (("--machine", cfg.machine), ("--policy", cfg.policy)):
+        if value is not None and not str(value).strip():
+            raise ConfigError(flag, None, "is empty; leave it out for the default")
     sc = scenario or load_scenario(cfg.scenario, scale=cfg.scale, steps=cfg.steps)
     exp = experiment_defaults(sc)
     machine = cfg.machine or exp.get("machine") or DEFAULT_MACHINE
@@ -121,7 +124,16 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
     gpus = _count("--gpus", cfg.gpus, exp.get("gpus"), base.n_gpus)
     default_cpus = 0 if base.n_gpus else base.cpu.cores
     cpus = _count("--cpus", cfg.cpus, exp.get("cpus"), default_cpus)
-    profile = base.subset(gpus, cpus)
+    try:
+        profile = base.subset(gpus, cpus)
+    except ConfigError as err:  # name where the counts came from, not only the machine
+        origins = [f"{n} {what} from {_origin(flag, given, sc, key)}"
+                   for n, what, flag, given, key in ((gpus, "GPUs", "--gpus", cfg.gpus, "gpus"),
+                                                     (cpus, "CPUs", "--cpus", cfg.cpus, "cpus"))
+                   if given is not None or key in exp]
+        if not origins:
+            raise
+        raise ConfigError(err.source, err.key, f"{err.detail} ({', '.join(origins)})") from None
     policy = cfg.policy or exp.get("policy") or DEFAULT_POLICY
     options = {**exp.get("options", {}), **dict(cfg.options)}
     pol = make_policy(policy, "--policy", **coerce_options(policy, options))
@@ -154,6 +166,10 @@ def experiment_defaults(sc: Scenario) -> dict[str, Any]:
                                   f"must be {kind.__name__}, got {type(value).__name__}")
             out[key] = value
     return out
+
+
+def _origin(flag: str, given: int | None, sc: Scenario, key: str) -> str:
+    return flag if given is not None else f"{sc.source} experiment.{key}"
 
 
 def _count(flag: str, given: int | None, from_file: int | None, default: int) -> int:

@@ -34,6 +34,7 @@ of different inputs (:mod:`simsched.experiments.sweep_index`).
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
@@ -277,15 +278,22 @@ class _OpenSweep:
         self.stale = sorted(k for k in before
                             if k in self.prints and prints.get(k) != self.prints[k])
         self.done = before - set(self.stale)
+        read = {k: read_summary(self.out / "points" / k) for k in sorted(self.done)}
+        damaged = sorted(k for k, summary in read.items() if summary is None)
+        self.summaries = {k: summary for k, summary in read.items() if summary is not None}
+        self.done -= set(damaged)
         self.todo = [(p, r) for p, r in self.points if p.key not in self.done]
         if self.stale and progress:
             print(f"sweep {self.out}: {len(self.stale)} finished point(s) were computed from "
                   "other inputs (code, machine profile or calibration changed since); running "
                   "them again", flush=True)
-        for k in self.stale:
+        if damaged:  # always said: a damaged folder is news, not progress
+            print(f"sweep {self.out}: the results of {len(damaged)} finished point(s) are "
+                  f"damaged ({', '.join(damaged[:3])}{', ...' if len(damaged) > 3 else ''}); "
+                  "running them again", file=sys.stderr, flush=True)
+        for k in [*self.stale, *damaged]:
             status[k] = "pending"
         self.ran: list[str] = []
-        self.summaries = {k: read_summary(self.out / "points" / k) for k in self.done}
         self.finished_s: float | None = None
 
     def jobs(self, trace: Trace) -> list[PointJob]:

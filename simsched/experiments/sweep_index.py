@@ -89,8 +89,14 @@ def open_index(out: Path, identity: dict, points: Iterable[SweepPoint]) -> dict:
             old = json.loads(path.read_text())
         except ValueError as err:
             raise ConfigError(str(path), None, f"unreadable sweep index ({err})") from None
-        if old.get("format") != SWEEP_FORMAT:
+        if not isinstance(old, dict) or old.get("format") != SWEEP_FORMAT:
             raise ConfigError(str(path), "format", f"expected {SWEEP_FORMAT!r}")
+        listed = old.get("points", [])
+        if not isinstance(listed, list) or not all(
+                isinstance(p, dict) and isinstance(p.get("key"), str) for p in listed):
+            raise ConfigError(str(path), "points", "malformed (each point needs a key): a "
+                              "damaged sweep index; remove it to run the sweep again, or "
+                              "choose another --out")
         if old.get("identity") != identity:
             diff = sorted(k for k in identity if old.get("identity", {}).get(k) != identity[k])
             raise ConfigError(str(path), "identity", f"a different sweep ({', '.join(diff)} "
@@ -141,5 +147,10 @@ def atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def read_summary(folder: Path) -> dict[str, Any]:
-    return json.loads((folder / "run.json").read_text())["summary"]
+def read_summary(folder: Path) -> dict[str, Any] | None:
+    """A finished point's summary, or None if its ``run.json`` is damaged."""
+    try:
+        summary = json.loads((folder / "run.json").read_text(encoding="utf-8"))["summary"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return summary if isinstance(summary, dict) else None

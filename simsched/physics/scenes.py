@@ -16,18 +16,51 @@ scenario's ``seed``.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
+from simsched.errors import ConfigError
 from simsched.physics.contact import attach_faces
 from simsched.physics.integrator import EulerSettings
 from simsched.physics.mesh import voxel_mesh
 from simsched.physics.world import Attachment, Body, Physics, World
 from simsched.scenario import BarsScene, FallingScene, IndependentScene, Scenario
 
+#: Bytes the physics holds per particle, measured: the falling scene (FEM,
+#: 3k-particle objects) peaks at 360 MB with 19,200 particles and 745 MB with
+#: 57,600 (`simsched physics ... --scale 0.1 / 0.3`, peak RSS), ~10 kB each.
+PHYSICS_BYTES_PER_PARTICLE = 10_000
+
+
+def particles_at_most(scenario: Scenario) -> int:
+    """An upper bound of the scene's particle count, from its keys alone."""
+    scene = scenario.scene
+    if isinstance(scene, BarsScene):
+        return sum(scene.bar_blocks) * scenario.particles(scene.block_particles)
+    return scene.objects * scenario.particles(scene.particles_max)
+
+
+def check_fits(scenario: Scenario, memory_bytes: int | None = None) -> None:
+    """ConfigError naming the scene when its physics cannot fit in this
+    machine's memory (before minutes of building meshes, or a MemoryError)."""
+    if memory_bytes is None:
+        try:
+            memory_bytes = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        except (ValueError, OSError, AttributeError):  # not a POSIX system: no check
+            return
+    n = particles_at_most(scenario)
+    need = n * PHYSICS_BYTES_PER_PARTICLE
+    if need > memory_bytes:
+        raise ConfigError(scenario.source, "scene", f"up to {n:,} particles need about "
+                          f"{need / 2**30:,.0f} GiB for the physics, this machine has "
+                          f"{memory_bytes / 2**30:,.0f} GiB (fewer or smaller objects, or "
+                          "--scale)")
+
 
 def build_world(scenario: Scenario) -> World:
     """The :class:`World` of a scenario, ready to step."""
+    check_fits(scenario)
     rng = np.random.default_rng(scenario.seed)
     scene = scenario.scene
     if isinstance(scene, BarsScene):

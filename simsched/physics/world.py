@@ -28,6 +28,7 @@ from simsched.physics.contact import (
 )
 from simsched.physics.fem import TetFEM
 from simsched.physics.integrator import (
+    DivergenceError,
     EulerSettings,
     check_state,
     floor_contacts,
@@ -301,6 +302,9 @@ class World:
     def step(self) -> StepReport:
         """Advance one time step; DivergenceError (step, object) if the state blows up."""
         k = self.step_index
+        if not np.isfinite(self.energy_limit_J):  # overflowing speeds, masses or gravity
+            raise DivergenceError(f"step {k}: the scene's initial energy is not finite (its "
+                                  "speeds, masses or gravity overflow)")
         # A state spoilt from outside (or by a previous step) is caught before it spreads.
         check_state(k, self.x, self.v, self.mass, self.node_object, self.n_objects,
                     self.energy_limit_J)
@@ -311,6 +315,7 @@ class World:
         if self.springs is not None:
             self.springs.update(self.x)
         f = self.forces(inter)
+        _check_finite(k, "forces", f, self.node_object)
         fixed = self.fixed
         if self.physics.floor_z_m is not None:
             held = floor_contacts(self.x, self.v, f, self.physics.floor_z_m)
@@ -321,6 +326,13 @@ class World:
         res = implicit_euler_step(self.x, self.v, self.mass, f, self.stiffness_product(inter),
                                   object_group[self.node_object], n_groups, self.physics.euler,
                                   fixed=fixed, dv0=self._dv)
+        # A right-hand side that overflowed gives an infinite residual norm,
+        # which the CG would take for converged with dv = 0: a silent wrong step.
+        bad = ~np.isfinite(res.cg.residual)
+        if bad.any():
+            obj = int(np.flatnonzero(object_group == np.flatnonzero(bad)[0])[0])
+            raise DivergenceError(f"step {k}: object {obj}: the solver's residual is not "
+                                  "finite (forces or stiffness overflow)")
         x, v = res.x, res.v
         depth = 0.0
         if self.physics.floor_z_m is not None:
@@ -345,6 +357,14 @@ class World:
         """Gravitational potential energy (J) relative to z = 0."""
         g = np.asarray(self.physics.gravity_mps2, dtype=float)
         return -float(np.einsum("i,ij,j->", self.mass, self.x, g))
+
+
+def _check_finite(step: int, what: str, values: np.ndarray, node_object: np.ndarray) -> None:
+    bad = ~np.isfinite(values).all(axis=1)
+    if bad.any():
+        obj = int(node_object[np.flatnonzero(bad)[0]])
+        raise DivergenceError(f"step {step}: object {obj}: {what} are not finite (the scene's "
+                              "magnitudes overflow, or the step diverged)")
 
 
 def _surface_area(mesh: TetMesh) -> float:

@@ -17,6 +17,11 @@ class StaticPolicy(Policy):
     name = "static_given"
     options = {"mapping": {}, "partitions": {}}
 
+    def __init__(self, **options: object) -> None:
+        super().__init__(**options)
+        for key in ("mapping", "partitions"):  # a scenario file's table has string keys
+            self.config[key] = _ids(self.name, key, self.config[key])
+
     def start_iteration(self, view: IterationView) -> dict[int, list[int]]:
         by_obj, by_part = self.config["mapping"], self.config["partitions"]
         queues: dict[int, list[int]] = {pu.id: [] for pu in view.pus}
@@ -33,3 +38,21 @@ class StaticPolicy(Policy):
 
     def choose_victim(self, thief: int, now: float) -> int | None:
         return None
+
+
+def _ids(policy: str, key: str, table: dict) -> dict[int, int]:
+    """{id: PU id} with integer ids, from ints or from the digit strings of a
+    TOML table; ConfigError naming the entry otherwise."""
+    out = {}
+    for k, v in table.items():
+        try:
+            ok = not isinstance(k, bool) and not isinstance(v, bool) and isinstance(v, int)
+            ident = int(k) if ok and (isinstance(k, int) or str(k).strip().isdigit()) else None
+        except ValueError:
+            ident = None
+        if ident is None:
+            raise ConfigError(f"policy {policy}", f"{key}.{k}",
+                              f"expected a non-negative integer id mapped to a PU id, got "
+                              f"{k!r} = {v!r}")
+        out[ident] = v
+    return out

@@ -547,7 +547,9 @@ class _Iteration:
         for name in hop.resources:
             calls[name] = call + lat
             free[name] = end
-        ev = env.timeout(end - now, (data - lat, end))
+        # (data - lat can round one ulp below the call's start, i.e. before the
+        # event that asked for the copy: the record never starts before it)
+        ev = env.timeout(end - now, (max(data - lat, call), end))
         ev.callbacks.append(callback)
         return ev
 

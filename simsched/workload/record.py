@@ -189,12 +189,18 @@ def record(scenario: Scenario, root: Path, *, force: bool = False, progress: boo
 
 def _step(world: World, scenario: Scenario) -> StepReport:
     try:
-        return world.step()
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return world.step()  # (an overflow is caught as a non-finite state)
     except DivergenceError as err:
         raise ConfigError(scenario.source, "time.dt_s",
-                          f"{err}; try a smaller time step") from None
+                          f"{err}; try a smaller time step, or check the scene's material, "
+                          "contact and speed values") from None
     except PhysicsError as err:
         raise PhysicsError(f"{scenario.source}: step {world.step_index}: {err}") from None
+    except ArithmeticError as err:  # a Python-level overflow or division by zero
+        raise PhysicsError(f"{scenario.source}: step {world.step_index}: the physics "
+                           f"overflowed ({err}); check the scene's material, contact and "
+                           "speed values") from None
 
 
 def _progress(scenario: Scenario, enabled: bool):

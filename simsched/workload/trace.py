@@ -19,6 +19,7 @@ import json
 import os
 import shutil
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -281,7 +282,7 @@ def load_trace(path: str | Path) -> Trace:
     try:
         with np.load(folder / "trace.npz", allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # truncated, damaged
         raise TraceFormatError(f"{folder / 'trace.npz'}: unreadable ({err})") from None
     for prefix, cols in TABLES.items():
         names = [n for n, _ in cols]
@@ -311,4 +312,8 @@ def _read_meta(folder: Path) -> dict[str, Any]:
         raise TraceFormatError(f"{path}: not a {FORMAT} file")
     if meta.get("version") != VERSION:
         raise TraceFormatError(f"{path}: version {meta.get('version')}, expected {VERSION}")
+    kinds, scenario = meta.get("kernel_kinds"), meta.get("scenario")
+    if not (isinstance(kinds, list) and all(isinstance(k, str) for k in kinds)
+            and isinstance(scenario, dict)):
+        raise TraceFormatError(f"{path}: kernel_kinds or scenario missing or malformed")
     return meta
