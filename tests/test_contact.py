@@ -124,3 +124,33 @@ def test_surface_spacing_is_the_median_nearest_surface_neighbour():
     x = np.vstack([g, [[1.0, 1.0, 1.0]]])
     spacing = surface_spacing(x, [np.arange(9), np.array([9])])
     assert spacing == pytest.approx([0.05, 0.0])
+
+
+@pytest.mark.parametrize("margin, touching", [
+    pytest.param(1.0, True, id="grown by half the margin each: the 1 m gap just closes"),
+    pytest.param(0.99, False, id="a hair less: still apart"),
+])
+def test_broad_phase_grows_each_box_by_half_the_margin(margin, touching):
+    boxes = boxes_of(([0, 0, 0], [1, 1, 1]), ([2, 0, 0], [3, 1, 1]))
+    assert broad_phase(boxes, margin).tolist() == ([[0, 1]] if touching else [])
+
+
+def test_narrow_phase_matches_both_ways():
+    """One point of object 0 between two of object 1, 0.05 and 0.08 m away:
+    matched from object 0 it finds only the nearer; matched from object 1,
+    each finds it; the contacts are both pairs."""
+    x = np.array([[0.0, 0, 0], [0, 0, 0.05], [0, 0, -0.08]])
+    i, j, a, b = narrow_phase(x, [np.array([0]), np.array([1, 2])], np.array([[0, 1]]),
+                              distance_m=0.1)
+    assert sorted(zip(i.tolist(), j.tolist(), strict=True)) == [(0, 1), (0, 2)]
+    assert a.tolist() == [0, 0] and b.tolist() == [1, 1]
+
+
+def test_coincident_contact_points_push_the_objects_apart_along_their_centres():
+    x = np.zeros((2, 3))  # node 0 of object 0 and node 1 of object 1 at one place
+    centroids = np.array([[0.0, 0, -1], [0.0, 0, 1]])  # object 0 below object 1
+    s = contact_springs(x, np.array([0]), np.array([1]), np.array([0]), np.array([1]),
+                        np.array([100.0]), 0.1, centroids)
+    f = np.zeros_like(x)
+    s.add_forces(f)
+    np.testing.assert_allclose(f, [[0, 0, -10.0], [0, 0, 10.0]])  # k d = 100 x 0.1

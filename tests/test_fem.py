@@ -139,8 +139,10 @@ def test_assembled_matrix_free_and_reference_agree(mesh, method, rng):
 
 @pytest.mark.parametrize("strain, energy_modulus", [
     pytest.param(np.diag([1.0, 0.0, 0.0]), "lambda+2mu", id="uniaxial strain"),
-    pytest.param(np.array([[0, 1.0, 0], [1.0, 0, 0], [0, 0, 0]]) / 2, "2mu", id="pure shear"),
-    pytest.param(np.eye(3) / 3, "bulk", id="dilatation"),
+    # engineering shear strain 2 e_12 = eps: W = mu eps^2 / 2
+    pytest.param(np.array([[0, 1.0, 0], [1.0, 0, 0], [0, 0, 0]]) / 2, "mu", id="pure shear"),
+    # volume strain tr e = eps: W = K eps^2 / 2, K = lambda + 2 mu / 3
+    pytest.param(np.eye(3) / 3, "lambda+2mu/3", id="dilatation"),
 ])
 def test_strain_energy_of_affine_fields_is_exact(strain, energy_modulus):
     """Linear tetrahedra represent constant strain exactly: ½uᵀKu = V·W(ε)."""
@@ -153,7 +155,10 @@ def test_strain_energy_of_affine_fields_is_exact(strain, energy_modulus):
     e = eps * strain
     expected = mesh.volumes().sum() * (0.5 * lam * np.trace(e) ** 2 + mu * np.sum(e * e))
     assert energy == pytest.approx(expected, rel=1e-10)
-    assert energy_modulus  # (documented in the case id)
+    # the textbook modulus of each deformation, independently of W(e) above
+    modulus = {"lambda+2mu": lam + 2 * mu, "mu": mu, "lambda+2mu/3": lam + 2 * mu / 3}
+    assert energy == pytest.approx(mesh.volumes().sum() * 0.5 * modulus[energy_modulus]
+                                   * eps**2, rel=1e-10)
 
 
 def test_batch_of_objects_equals_separate_objects(rng):

@@ -20,8 +20,8 @@ def parts():
         p["fig5"].makespans[k(D, n, 0)] = np.full(2, 29.0 / (5 * n))
     p["fig5"].makespans[k(D, 1, 0)] = np.full(2, 29.0 / 6)
     # Fig 3 series needs 2 and 4 GPUs too
-    p["fig3"].makespans[k(Q, 2, 0)] = np.array([4.0, 4, 4, 4])
-    p["fig3"].makespans[k(Q, 4, 0)] = np.array([2.0, 2, 4, 2])
+    p["fig3"].makespans[k(Q, 2, 0)] = np.full(12, 4.0)
+    p["fig3"].makespans[k(Q, 4, 0)] = np.array([2.0, 2, 4] + [2.0] * 9)
     p["heterogeneous"].makespans[k(Q, 2, 0)] = np.array([2.0, 3.0])
     p["heterogeneous"].makespans[k(Q, 4, 0)] = np.array([1.0, 2.0])
     return p
@@ -31,10 +31,10 @@ def test_fig3_curves_are_the_per_iteration_speedups(parts):
     fig = figures.plot_speedup_per_iteration(parts["fig3"], "t")
     ax = fig.axes[0]
     ys = {line.get_label().split(" (")[0]: line.get_ydata().tolist() for line in ax.lines}
-    assert ys["1 GPU"] == [1.0] * 4
-    assert ys["2 GPUs"] == [2.0] * 4
-    assert ys["4 GPUs"] == [4.0, 4.0, 2.0, 4.0]
-    assert ys["8 GPUs"] == [8.0, 4.0, 2.0, 8.0]
+    assert ys["1 GPU"] == [1.0] * 12
+    assert ys["2 GPUs"] == [2.0] * 12
+    assert ys["4 GPUs"] == [4.0, 4.0, 2.0] + [4.0] * 9
+    assert ys["8 GPUs"] == pytest.approx([8.0, 4.0, 2.0] + [8.0] * 8 + [7.0])
     assert fig.axes[1].get_ylabel() == "colliding pairs"
 
 
@@ -68,4 +68,4 @@ def test_draw_all_writes_png_and_svg(parts, tmp_path):
 def test_link_bytes_in_megabytes(parts):
     fig = figures.plot_link_bytes({"run": {"pcie0:h2d": 2e6, "pcie1:d2h": 5e5}}, "t")
     assert [p.get_height() for p in fig.axes[0].patches] == [2.0, 0.5]
-    assert D in k(D, 4, 0)
+    assert "MB" in fig.axes[0].get_ylabel()

@@ -60,6 +60,7 @@ def test_chart_draws_one_bar_per_partition_run_and_marks(run_dir):
     assert labels == tables.pu_names
     n_steals = int(((tables.decisions["iteration"] == 1)
                     & (tables.decisions["kind"] == "steal")).sum())
+    assert n_steals > 0 and n_tr > 0  # the run steals and copies: the marks are drawn
     marks = [ln for ln in ax.get_lines() if ln.get_marker() == "v"]
     assert (len(marks[0].get_xdata()) if marks else 0) == n_steals
     assert f"{n_steals} steals" in ax.get_title()

@@ -81,7 +81,11 @@ def test_every_partition_mapped_to_a_valid_pu(weights, n_pus, seed):
     m = map_partitions(g, [1.0] * n_pus, np.random.default_rng(seed))
     assert m.shape == (len(weights),)
     assert m.min() >= 0 and m.max() < n_pus
-    assert loads(g, m, n_pus).sum() == pytest.approx(sum(weights))
+    load = loads(g, m, n_pus)
+    assert load.sum() == pytest.approx(sum(weights))
+    # balanced: no PU holds more than its equal share plus one object (a
+    # mapping that piles everything on one PU fails this)
+    assert load.max() <= sum(weights) / n_pus + max(weights) + 1e-9
 
 
 def test_structure_ignores_weights_and_pair_order():

@@ -220,12 +220,21 @@ def test_simulate_is_deterministic_and_consistent(tiny):
     assert s["bytes_moved"] == sum(it.bytes_moved for it in a.result.iterations) > 0
 
 
-def test_one_gpu_against_one_cpu_matches_the_cost_model(tiny):
-    """With one PU the makespan is the sum of task durations plus transfers."""
+def test_one_cpu_core_runs_each_task_for_its_cost_model_seconds(tiny):
+    """With one CPU core the makespan is the sum of the cost model's CPU
+    seconds of every task (no copies: everything is in host memory), each
+    task lasting exactly what ``TaskCosts.cpu_s`` says."""
+    from simsched.costs import TaskCosts
+
     sim = simulate(RunConfig(str(tiny), gpus=0, cpus=1, policy="static_partition"))
+    costs = TaskCosts(sim.run.profile, sim.run.cpu_model)
     for it in sim.result.iterations:
+        g = it.graph
+        expected = np.array([costs.cpu_s(g.kinds[c], int(n))
+                             for c, n in zip(g.kind_code, g.size, strict=True)])
         durations = it.task_end_s - it.task_start_s
-        assert it.makespan_s == pytest.approx(durations.sum())
+        assert durations == pytest.approx(expected, rel=1e-12)
+        assert it.makespan_s == pytest.approx(expected.sum(), rel=1e-12)
         assert it.n_transfers == 0 and it.bytes_moved == 0
 
 

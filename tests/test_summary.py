@@ -27,30 +27,39 @@ def k(machine, g, c, policy="work_stealing"):
     return paper.Point(machine, g, c, policy).key
 
 
+#: Iteration times skewed so that their mean (the paper's "average time per
+#: iteration") is the value given and their median half of it: a summary that
+#: took medians, or any other statistic, would be off.
+SKEW = np.array([0.5, 0.5, 2.0])
+
+
 def fig4b(rr, static, ws, aff):
     times = dict(zip(paper.FIG4B_POLICIES, (rr, static, ws, aff), strict=True))
-    return PartData({k(D, 4, 0, p): np.full(3, t) for p, t in times.items()}, np.zeros(3))
+    return PartData({k(D, 4, 0, p): t * SKEW for p, t in times.items()}, np.zeros(3))
 
 
 def fig5(mix_ws=29 / 20, other_ws=2.0, other_ps=1.5):
-    ms = {k(D, 0, 1): np.full(2, 29.0), k(D, 0, 4): np.full(2, 29 / 3.5),
-          k(D, 4, 0): np.full(2, 29 / 22)}
+    ms = {k(D, 0, 1): np.full(3, 29.0), k(D, 0, 4): 29 / 3.5 * SKEW,
+          k(D, 4, 0): 29 / 22 * SKEW}
     for g in range(1, 5):
         for c in range(1, 5):
-            ms[k(D, g, c)] = np.full(2, other_ws)
-            ms[k(D, g, c, "priority_stealing")] = np.full(2, other_ps)
-    ms[k(D, 4, 4, "priority_stealing")] = np.full(2, 1.0)
-    ms[k(D, 4, 4)] = np.full(2, mix_ws)
-    return PartData(ms, np.zeros(2))
+            ms[k(D, g, c)] = other_ws * SKEW
+            ms[k(D, g, c, "priority_stealing")] = other_ps * SKEW
+    ms[k(D, 4, 4, "priority_stealing")] = 1.0 * SKEW
+    ms[k(D, 4, 4)] = mix_ws * SKEW
+    return PartData(ms, np.zeros(3))
+
+
+#: 12 iterations, more than END_ITERATIONS: speedups 8, 4, 2, then 8 (eight
+#: times) and 7 at the last; pairs 0, 10, 60, then none.
+FIG3_EIGHT = np.array([1.0, 2, 4, 1, 1, 1, 1, 1, 1, 1, 1, 8 / 7])
+FIG3_PAIRS = np.array([0, 10, 60] + [0] * 9)
 
 
 def hand_made(**over):
     parts = {
-        # speedups per iteration 8, 4, 2, 8 while pairs are 0, 10, 60, 0
-        "fig3": PartData({k(Q, 1, 0): np.array([8.0, 8, 8, 8]),
-                          k(Q, 8, 0): np.array([1.0, 2, 4, 1]),
-                          k(Q, 0, 1): np.array([3.7, 3.9, 3.8, 3.8])},
-                         np.array([0, 10, 60, 0])),
+        "fig3": PartData({k(Q, 1, 0): np.full(12, 8.0), k(Q, 8, 0): FIG3_EIGHT,
+                          k(Q, 0, 1): np.array([3.7, 3.9] + [3.8] * 10)}, FIG3_PAIRS),
         "heterogeneous": PartData({k(Q, 1, 0): np.array([4.0, 6.0]),
                                    k(Q, 8, 0): np.array([1.0, 1.5])}, np.array([0, 3])),
         "fig4b-small": fig4b(3.0, 2.5, 2.0, 1.0),
@@ -62,19 +71,22 @@ def hand_made(**over):
 
 def test_fig3_metrics_by_hand():
     m = fig3_metrics(hand_made()["fig3"])
-    assert m["average_speedup"] == pytest.approx(5.5)
-    assert m["speedup_no_collision"] == pytest.approx(8.0)
-    assert m["iterations_no_collision"] == 2
+    assert m["average_speedup"] == pytest.approx(85 / 12)  # 8 + 4 + 2 + 8 x 8 + 7
+    assert m["speedup_no_collision"] == pytest.approx(79 / 10)  # 8 + 8 x 8 + 7
+    assert m["iterations_no_collision"] == 10
     assert m["worst_efficiency"] == pytest.approx(0.25)
     assert (m["worst_iteration"], m["pairs_at_worst"], m["max_pairs"]) == (2, 60, 60)
-    assert m["pairs_at_end"] == 0 and m["end_speedup"] == pytest.approx(5.5)  # < 10 iterations
+    # the last 10 iterations: 2, 8 x 8, 7
+    assert m["pairs_at_end"] == 0 and m["end_speedup"] == pytest.approx(73 / 10)
+    # sorted speedups 2, 4, 7, 8 ...: the 5th percentile sits 0.55 of the way from 2 to 4
+    assert m["efficiency_p5"] == pytest.approx(3.1 / 8)
     assert m["cpu1_time_s"] == pytest.approx(3.8)
-    assert m["gpu_time_s"] == pytest.approx(2.0)
+    assert m["gpu_time_s"] == pytest.approx((15 + 8 / 7) / 12)
 
 
 def test_simulated_values_and_relative_errors():
     sims = simulated_values(hand_made())
-    assert sims["fig3_gpu8_average_speedup"] == pytest.approx(5.5)
+    assert sims["fig3_gpu8_average_speedup"] == pytest.approx(85 / 12)
     assert sims["heterogeneous_gpu8_average_speedup"] == pytest.approx(4.0)
     assert sims["fig5_cpu4_speedup"] == pytest.approx(3.5)
     assert sims["fig5_gpu4_speedup"] == pytest.approx(22.0)
@@ -82,11 +94,14 @@ def test_simulated_values_and_relative_errors():
     s = build_summary(hand_made())
     v = s["values"]
     assert set(v) == {x.key for x in VALUES}
-    assert v["fig3_gpu8_average_speedup"]["relative_error"] == pytest.approx(0.2 / 5.3)
-    assert v["fig3_gpu8_average_speedup"]["meets"] is True
+    assert v["fig3_gpu8_average_speedup"]["relative_error"] == pytest.approx((85 / 12 - 5.3) / 5.3)
+    assert v["fig3_gpu8_average_speedup"]["meets"] is False
+    assert v["fig3_gpu8_speedup_no_collision"]["relative_error"] == pytest.approx(0.9 / 7)
+    assert v["fig3_gpu8_speedup_no_collision"]["meets"] is False  # +12.9 %
     assert v["heterogeneous_gpu8_average_speedup"]["relative_error"] == pytest.approx(-0.4 / 4.4)
     assert v["fig3_cpu1_time"]["relative_error"] == pytest.approx(0.0, abs=1e-12)
-    assert v["fig3_gpu8_time"]["relative_error"] == pytest.approx((2.0 - 0.082) / 0.082)
+    gpu8 = (15 + 8 / 7) / 12
+    assert v["fig3_gpu8_time"]["relative_error"] == pytest.approx((gpu8 - 0.082) / 0.082)
     assert v["fig3_gpu8_time"]["meets"] is False
     # "at least 50 %": 25 % misses however small the relative error would look
     assert v["fig3_gpu8_worst_efficiency"]["kind"] == "at_least"
@@ -121,16 +136,33 @@ def test_every_claim_holds_on_the_hand_made_results():
     assert all(c["holds"] is True for c in claims.values())
     coop = claims["fig5_cooperative_speedup"]["numbers"]
     assert coop["sum"] == pytest.approx(25.5) and coop["gpu4_cpu4_priority"] == pytest.approx(29)
+    times = claims["fig4b_small_stealing_beats_static_and_rr"]["numbers"]["mean_time_s"]
+    assert times == pytest.approx({"round_robin": 3.0, "static_partition": 2.5,
+                                   "work_stealing": 2.0, "affinity_stealing": 1.0})
+    end = claims["fig3_objects_separate_at_end"]["numbers"]
+    assert end == {"pairs_at_end": 0, "max_pairs": 60,
+                   "speedup_last_10_iterations": pytest.approx(7.3)}
 
 
-def still_colliding_at_end():
+def fig3_end(pairs_at_end: int = 0, last_eight: float = 8 / 7):
+    """The hand-made Fig 3 part with another pair count or 8-GPU time at the end."""
     fig3 = hand_made()["fig3"]
-    return {"fig3": PartData(fig3.makespans, np.array([0, 10, 60, 1]))}
+    eight = FIG3_EIGHT.copy()
+    eight[-1] = last_eight
+    pairs = FIG3_PAIRS.copy()
+    pairs[-1] = pairs_at_end
+    return {"fig3": PartData({**fig3.makespans, k(Q, 8, 0): eight}, pairs)}
 
 
 @pytest.mark.parametrize("over, claim", [
-    pytest.param(still_colliding_at_end(), "fig3_objects_separate_at_end",
+    pytest.param(fig3_end(pairs_at_end=1), "fig3_objects_separate_at_end",
                  id="one pair left at the last iteration"),
+    # no pair at the end, but the last 10 speedups are 2, 8 x 5, 2, 2, 2, 0.1:
+    # 4.81 on average, more than 10 % below 7
+    pytest.param({"fig3": PartData(
+        {**hand_made()["fig3"].makespans,
+         k(Q, 8, 0): np.array([1.0, 2, 4, 1, 1, 1, 1, 1, 4, 4, 4, 80])}, FIG3_PAIRS)},
+        "fig3_objects_separate_at_end", id="separated but the speedup is not back near 7"),
     pytest.param({"fig4b-small": fig4b(3.0, 1.9, 2.0, 1.0)},
                  "fig4b_small_stealing_beats_static_and_rr", id="static beats stealing on small"),
     pytest.param({"fig4b-large": fig4b(3.5, 2.0, 3.0, 1.0)}, "fig4b_large_stealing_loses",
@@ -141,7 +173,7 @@ def still_colliding_at_end():
                  id="stealing with CPUs faster than GPUs alone"),
     pytest.param({"fig5": fig5(other_ps=2.5)}, "fig5_priority_beats_standard",
                  id="priority slower on the small mixes"),
-    pytest.param({"heterogeneous": PartData({k(Q, 1, 0): np.array([6.0]),
+    pytest.param({"heterogeneous": PartData({k(Q, 1, 0): np.array([8.0]),
                                              k(Q, 8, 0): np.array([1.0])}, np.zeros(1))},
                  "heterogeneous_below_homogeneous", id="heterogeneous faster"),
 ])
@@ -159,7 +191,7 @@ def test_priority_exceptions_are_listed():
 
 def test_cooperative_speedup_needs_more_than_the_sum():
     parts = hand_made()
-    parts["fig5"].makespans[k(D, 4, 4, "priority_stealing")] = np.full(2, 29 / 25)
+    parts["fig5"].makespans[k(D, 4, 4, "priority_stealing")] = 29 / 25 * SKEW
     assert evaluate_claims(parts)["fig5_cooperative_speedup"]["holds"] is False
 
 
@@ -171,11 +203,11 @@ def test_per_iteration_speedup_pairs_the_common_iterations():
 def test_whatif_table_has_speedups_against_the_reference_on_the_same_machine():
     parts = hand_made()
     w = paper.WHATIF_MACHINE
-    parts["fig3"].makespans[k(w, 1, 0)] = np.array([4.0, 4, 4, 4])
-    parts["fig3"].makespans[k(w, 8, 0)] = np.array([1.0, 1, 1, 1])
+    parts["fig3"].makespans[k(w, 1, 0)] = np.full(12, 4.0)
+    parts["fig3"].makespans[k(w, 8, 0)] = np.full(12, 1.0)
     out = whatif_summary(parts, paper.parts())
     runs = out["fig3"]["runs"]
     assert runs[k(w, 8, 0)]["speedup"] == pytest.approx(4.0)
-    assert runs[k(Q, 8, 0)]["speedup"] == pytest.approx(4.0)
+    assert runs[k(Q, 8, 0)]["speedup"] == pytest.approx(8 / ((15 + 8 / 7) / 12))
     assert out["fig3"]["whatif_machine_fig3_metrics"]["average_speedup"] == pytest.approx(4.0)
     assert "fig3" in out and "fig5" in out

@@ -546,3 +546,32 @@ def test_the_modules_left_out_of_the_code_fingerprint_never_run_in_a_sweep(tiny,
     assert "simsched.runtime.engine" in loaded  # the sweep did run
     readers = {"simsched." + rel[:-3].replace("/", ".") for rel in READERS_ONLY}
     assert loaded.isdisjoint(readers)
+
+
+def test_a_finished_point_computed_from_an_edited_calibration_runs_again(tiny, tmp_path):
+    """Same for the CPU calibration: its content enters the fingerprint."""
+    cal = tmp_path / "cal.json"
+    doc = json.loads((Path(__file__).resolve().parents[1] / "models" / "calibration"
+                      / "default.json").read_text())
+    cal.write_text(json.dumps(doc))
+    plan = plan_sweep(str(tiny), gpus=[0], cpus=[1, 2], policies=["work_stealing"],
+                      machines=[MACHINE], calibration=str(cal))
+    out = tmp_path / "out"
+    first = sweep(plan, out, jobs=1, progress=False)
+    assert sweep(plan, out, jobs=1, progress=False).ran == []
+    key = f"{MACHINE}.0g1c.work_stealing"
+    old = makespans(out, key)
+    for entry in doc["kinds"].values():  # every CPU kernel twice as slow
+        model = entry["model"]
+        for coefficient in ("a_s", "b_s", "c_s"):
+            if coefficient in model:
+                model[coefficient] *= 2
+        if "seconds" in model:
+            model["seconds"] = [2 * s for s in model["seconds"]]
+    cal.write_text(json.dumps(doc))
+    edited = plan_sweep(str(tiny), gpus=[0], cpus=[1, 2], policies=["work_stealing"],
+                        machines=[MACHINE], calibration=str(cal))
+    res = sweep(edited, out, jobs=1, progress=False)
+    assert sorted(res.stale) == sorted(res.ran) == sorted(first.ran)
+    # one core runs every task back to back: twice the seconds, twice the makespan
+    assert makespans(out, key) == pytest.approx(2 * old)

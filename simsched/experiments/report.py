@@ -28,12 +28,18 @@ def _num(v: Any, unit: str = "") -> str:
     return f"{v:.3g}"
 
 
+def _pct(rel: float) -> str:
+    """A signed percentage; a rounding error is +0.0 %, never -0.0 %."""
+    rel = round(rel, 3) or 0.0
+    return f"{rel:+.1%}"
+
+
 def values_table(summary: dict[str, Any]) -> list[str]:
     """Markdown rows: one per published value."""
     rows = ["| value | experiment | published | simulated | relative error | goal met |",
             "|---|---|---|---|---|---|"]
     for key, v in summary["values"].items():
-        rel = "–" if v["relative_error"] is None else f"{v['relative_error']:+.1%}"
+        rel = "–" if v["relative_error"] is None else _pct(v["relative_error"])
         goal = ("≥ published" if v["kind"] == "at_least"
                 else f"within ±{summary.get('tolerance', 0.1):.0%}")
         rows.append(f"| `{key}` | {v['experiment']} | {_num(v['published'], v['unit'])} | "
@@ -96,7 +102,7 @@ def disagreements(summary: dict[str, Any]) -> list[str]:
             continue
         lines.append(f"- `{key}`: simulated {_num(v['simulated'], v['unit'])} against "
                      f"{_num(v['published'], v['unit'])} published, "
-                     f"{v['relative_error']:+.1%} — explained in {DOCS}, entry `{key}`.")
+                     f"{_pct(v['relative_error'])} — explained in {DOCS}, entry `{key}`.")
     for key, c in summary["claims"].items():
         if not c["holds"]:
             lines.append(f"- claim `{key}` does not hold — explained in {DOCS}, entry `{key}`.")

@@ -38,6 +38,10 @@ TOLERANCE = 0.10
 #: Iterations over which the speedup at the end of a Fig 3 run is averaged
 #: (§6.1 names the end of the simulation, not a length).
 END_ITERATIONS = 10
+#: §6.1's "close to 7" with 8 GPUs while no object collides: what the end of
+#: the run is held to (``fig3_objects_separate_at_end``), the same published
+#: number as ``fig3_gpu8_speedup_no_collision``.
+NO_COLLISION = next(v.value for v in VALUES if v.key == "fig3_gpu8_speedup_no_collision")
 
 
 @dataclass
@@ -169,7 +173,8 @@ def evaluate_claims(parts: dict[str, PartData]) -> dict[str, dict[str, Any]]:
     others = [p for p in FIG4B_POLICIES if p != "affinity_stealing"]
     results = {
         "fig3_objects_separate_at_end": (
-            f3["pairs_at_end"] == 0,
+            f3["pairs_at_end"] == 0 and abs(relative_error(f3["end_speedup"], NO_COLLISION))
+            <= TOLERANCE,
             {"pairs_at_end": f3["pairs_at_end"], "max_pairs": f3["max_pairs"],
              f"speedup_last_{END_ITERATIONS}_iterations": f3["end_speedup"]}),
         "fig4b_small_stealing_beats_static_and_rr": (

@@ -1,0 +1,66 @@
+"""The report's rows, rendered from a hand-made summary: every sign, percentage,
+goal verdict and disagreement line exactly as a reader sees it."""
+
+from __future__ import annotations
+
+from test_summary import fig4b, hand_made
+
+from simsched.experiments import report
+from simsched.experiments.summary import build_summary
+
+
+def rows_by_key(lines: list[str]) -> dict[str, str]:
+    return {line.split("`")[1]: line for line in lines if line.startswith("| `")}
+
+
+def test_value_rows_show_sign_percentage_and_goal():
+    rows = rows_by_key(report.values_table(build_summary(hand_made())))
+    # 85 / 12 = 7.083 against 5.3: +33.6 %
+    assert rows["fig3_gpu8_average_speedup"] == (
+        "| `fig3_gpu8_average_speedup` | fig3 | 5.3 | 7.08 | +33.6% | no (within ±10%) |")
+    # 4.0 against 4.4: -9.1 %, inside the goal
+    assert rows["heterogeneous_gpu8_average_speedup"] == (
+        "| `heterogeneous_gpu8_average_speedup` | heterogeneous | 4.4 | 4 | -9.1% | "
+        "yes (within ±10%) |")
+    # an "at least" value: 25 % against at least 50 %
+    assert rows["fig3_gpu8_worst_efficiency"] == (
+        "| `fig3_gpu8_worst_efficiency` | fig3 | 50% | 25% | -50.0% | no (≥ published) |")
+    assert rows["fig3_cpu1_time"] == (
+        "| `fig3_cpu1_time` | fig3 | 3.8 s | 3.8 s | +0.0% | yes (within ±10%) |")
+    assert rows["fig3_gpu8_worst_iteration"] == (
+        "| `fig3_gpu8_worst_iteration` | fig3 | 260 | 2 | -99.2% | no (within ±10%) |")
+
+
+def test_claim_rows_say_whether_each_claim_holds():
+    summary = build_summary(hand_made(**{"fig4b-large": fig4b(3.5, 2.0, 3.0, 1.0)}))
+    rows = rows_by_key(report.claims_table(summary))
+    assert "| does not hold |" in rows["fig4b_large_stealing_loses"]
+    assert "| **holds** |" in rows["fig4b_small_stealing_beats_static_and_rr"]
+    assert sum("does not hold" in r for r in rows.values()) == 1
+
+
+def test_disagreements_list_exactly_the_misses():
+    summary = build_summary(hand_made(**{"fig4b-large": fig4b(3.5, 2.0, 3.0, 1.0)}))
+    lines = report.disagreements(summary)
+    misses = {k for k, v in summary["values"].items() if not v["meets"]}
+    assert misses == {"fig3_gpu8_time", "fig3_gpu8_speedup_no_collision",
+                      "fig3_gpu8_worst_efficiency", "fig3_gpu8_worst_iteration",
+                      "fig3_gpu8_average_speedup"}
+    listed = {line.split("`")[1] for line in lines if line.startswith("- `")}
+    assert listed == misses
+    assert ("- `fig3_gpu8_average_speedup`: simulated 7.08 against 5.3 published, +33.6% — "
+            "explained in docs/reproduce.md, entry `fig3_gpu8_average_speedup`.") in lines
+    assert [line for line in lines if line.startswith("- claim")] == [
+        "- claim `fig4b_large_stealing_loses` does not hold — explained in docs/reproduce.md, "
+        "entry `fig4b_large_stealing_loses`."]
+
+
+def test_every_disagreement_has_an_entry_in_the_docs():
+    """Each key the report can send a reader to is explained in docs/reproduce.md."""
+    from pathlib import Path
+
+    from simsched.experiments.published import CLAIMS, VALUES
+
+    docs = (Path(__file__).resolve().parents[1] / report.DOCS).read_text()
+    assert [v.key for v in VALUES if f"`{v.key}`" not in docs] == []
+    assert [c.key for c in CLAIMS if f"`{c.key}`" not in docs] == []
