@@ -85,8 +85,9 @@ VALUES: tuple[PublishedValue, ...] = (
 CLAIMS: tuple[PublishedClaim, ...] = (
     PublishedClaim(
         "fig3_objects_separate_at_end", "fig3",
-        "the objects are separated again at the end of the run (no colliding pair), where the "
-        "8-GPU speedup is back close to 7",
+        "the objects are separated again at the end of the run (no colliding pair at the last "
+        "iteration), where the 8-GPU speedup over the last 10 iterations is back within 10 % "
+        "of 7",
         "§6.1: 'the number of collisions increases reaching 60 pairs of colliding objects, "
         "before the objects start to separate from each other' and 'when objects are not "
         "colliding (beginning and end of the simulation) the speedup (relative to one GPU) is "
