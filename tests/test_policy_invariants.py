@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
@@ -29,10 +31,20 @@ def scenes(draw):
 
 @st.composite
 def machines(draw):
+    """GTX 295-like machines, and with GPUs also the two runtime features the
+    paper's machines differ in: exclusive GPU contexts (§4.2) and, as on the
+    what-if H100 machine, peer-to-peer copies between GPUs."""
     kind = draw(st.sampled_from(["cpu", "gpu", "mixed"]))
     n_cpus = 0 if kind == "gpu" else draw(st.integers(1, 4))
     n_gpus = 0 if kind == "cpu" else draw(st.integers(1, 8))
-    return gtx295_like(n_cpus, n_gpus)
+    m = gtx295_like(n_cpus, n_gpus)
+    feature = draw(st.sampled_from(["none", "contexts", "p2p"])) if n_gpus else "none"
+    if feature == "contexts":  # (the model has no peer copies under exclusive contexts)
+        m = dataclasses.replace(m, exclusive_contexts=True)
+    elif feature == "p2p" and n_gpus > 1:
+        m = dataclasses.replace(m, peer_to_peer=True, p2p_bandwidth_Bps=20e9,
+                                p2p_latency_s=5e-6)
+    return m
 
 
 def run(policy: str, machine, graphs, seed: int, **options):
