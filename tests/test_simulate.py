@@ -15,15 +15,8 @@ import pytest
 
 from simsched.errors import ConfigError
 from simsched.experiments.results import load_run, select_iterations, write_run
-from simsched.experiments.simulate import (
-    RunConfig,
-    coerce_options,
-    obtain_trace,
-    parse_option_flags,
-    resolve,
-    simulate,
-    trace_graphs,
-)
+from simsched.experiments.simulate import RunConfig, obtain_trace, resolve, simulate, trace_graphs
+from simsched.policies.options import coerce_options, parse_option_flags
 from simsched.scenario import load_scenario
 from simsched.workload.trace import StepRecord, TraceWriter, trace_folder
 

@@ -75,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
         select_iterations,
         write_run,
     )
-    from simsched.experiments.simulate import RunConfig, parse_option_flags, resolve, simulate
+    from simsched.experiments.simulate import RunConfig, resolve, simulate
+    from simsched.policies.options import parse_option_flags
 
     cfg = RunConfig(args.scenario, args.machine, args.gpus, args.cpus, args.policy,
                     parse_option_flags(args.option), args.steps, args.seed, args.scale,

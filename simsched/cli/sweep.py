@@ -42,8 +42,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from simsched.errors import ConfigError
-    from simsched.experiments.simulate import parse_option_flags
     from simsched.experiments.sweep import parse_counts, plan_sweep, sweep
+    from simsched.policies.options import parse_option_flags
 
     if args.executor == "dask" and not args.address:
         raise ConfigError("--address", None, "the dask executor needs --address HOST:PORT")

@@ -35,7 +35,8 @@ import numpy as np
 from simsched.costs import CpuModel, TaskCosts, load_cpu_model
 from simsched.errors import ConfigError
 from simsched.machine.profile import MachineProfile, load_profile
-from simsched.policies import POLICIES, DecisionLog, make_policy
+from simsched.policies import DecisionLog, make_policy
+from simsched.policies.options import coerce_options
 from simsched.runtime.bounds import area_bound_s
 from simsched.runtime.engine import Engine
 from simsched.runtime.heap import long_lived
@@ -177,48 +178,6 @@ def _count(flag: str, given: int | None, from_file: int | None, default: int) ->
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise ConfigError(flag, None, f"must be an integer >= 0, got {value!r}")
     return value
-
-
-def coerce_options(policy: str, options: dict[str, Any]) -> dict[str, Any]:
-    """Turn option strings (``--option k=v``) into the type of the option's default.
-
-    Values that are not strings (from a TOML file) pass through unchanged; the
-    policy checks them.  Unknown names are left for the policy to refuse.
-    """
-    defaults = getattr(POLICIES.get(policy), "options", {}) or {}
-    out = {}
-    for key, value in options.items():
-        default = defaults.get(key)
-        if isinstance(value, str) and default is not None and not isinstance(default, str):
-            value = _parse_value(f"policy {policy}", key, value, default)
-        out[key] = value
-    return out
-
-
-def _parse_value(source: str, key: str, text: str, default: Any) -> Any:
-    try:
-        if isinstance(default, bool):
-            if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                raise ValueError(text)
-            return text.lower() in ("true", "1", "yes")
-        if isinstance(default, int):
-            return int(text)
-        if isinstance(default, float):
-            return float(text)
-    except ValueError:
-        raise ConfigError(source, key, f"must be {type(default).__name__}, got {text!r}") from None
-    raise ConfigError(source, key, "cannot be given on the command line")
-
-
-def parse_option_flags(flags: list[str] | None) -> tuple[tuple[str, str], ...]:
-    """``["k=v", ...]`` -> ``(("k", "v"), ...)``; ConfigError for a flag without ``=``."""
-    out = []
-    for flag in flags or ():
-        key, sep, value = flag.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError("--option", None, f"expected key=value, got {flag!r}")
-        out.append((key.strip(), value.strip()))
-    return tuple(out)
 
 
 # --------------------------------------------------------------------------- trace & graphs

@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from simsched.errors import ConfigError
+from simsched.policies.options import check_option_type
 
 if TYPE_CHECKING:
     from simsched.runtime.tasks import TaskGraph
@@ -297,26 +298,6 @@ class IterationView:
         return float(cost[partition])
 
 
-def _check_option_type(policy: str, key: str, value: object, default: object) -> None:
-    """ConfigError unless ``value`` has the type of the option's default (an
-    int is a float too; a bool is no number), so that a scenario file's
-    ``requeue = 5`` or ``mapping = 5`` is refused instead of misread."""
-    if isinstance(default, bool):
-        ok, want = isinstance(value, bool), "true or false"
-    elif isinstance(default, int):
-        ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
-    elif isinstance(default, float):
-        ok, want = isinstance(value, int | float) and not isinstance(value, bool), "a number"
-    elif isinstance(default, str):
-        ok, want = isinstance(value, str), "a string"
-    elif isinstance(default, dict):
-        ok, want = isinstance(value, dict), "a table"
-    else:
-        return
-    if not ok:
-        raise ConfigError(f"policy {policy}", key, f"must be {want}, got {value!r}")
-
-
 class Policy:
     """Base class: a policy that maps nothing cleverly and never steals.
 
@@ -336,7 +317,7 @@ class Policy:
             raise ConfigError(f"policy {self.name}", unknown[0],
                               f"unknown policy option (known: {known})")
         for key, value in options.items():
-            _check_option_type(self.name, key, value, self.options[key])
+            check_option_type(self.name, key, value, self.options[key])
         self.config: dict[str, object] = {**self.options, **options}
         self.pus: tuple[PUInfo, ...] = ()
         self.rng: np.random.Generator = np.random.default_rng(0)
