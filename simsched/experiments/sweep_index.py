@@ -54,9 +54,9 @@ def point_fingerprint(run: ResolvedRun) -> str:
 
 
 #: Modules that only read finished results (the summary, the report, the
-#: figures, the exports) and the command line, whose choices reach a point
-#: through its resolved config: editing them cannot change a point's result,
-#: so it does not rerun the sweeps.  Relative to the package folder.
+#: figures, the exports; a sweep never imports them, which a test checks):
+#: editing them cannot change a point's result, so it does not rerun the
+#: sweeps.  Relative to the package folder.
 READERS_ONLY = frozenset({
     "experiments/summary.py", "experiments/published.py", "experiments/report.py",
     "experiments/figures.py", "experiments/gantt.py", "experiments/export.py",
