@@ -15,3 +15,29 @@ earlier ones:
 """
 
 __version__ = "0.1.0"
+
+import os as _os
+from pathlib import Path as _Path
+
+
+def _numba_cache_outside_site_packages() -> None:
+    """numba caches compiled kernels beside their source by default.  For an
+    installed copy that is inside site-packages, where pip's install record
+    does not list them: an uninstall leaves the folder behind, and a later
+    editable install of the same environment is shadowed by it (an empty
+    namespace package).  An installed copy caches in the user's cache
+    folder instead; a checkout keeps numba's default.  (Set before any
+    module imports numba; a NUMBA_CACHE_DIR the user set wins.)"""
+    here = _Path(__file__).resolve().parent
+    if "NUMBA_CACHE_DIR" in _os.environ or not {"site-packages", "dist-packages"} & set(
+            here.parts):
+        return
+    try:
+        base = _Path(_os.environ.get("XDG_CACHE_HOME") or _Path.home() / ".cache")
+    except RuntimeError:  # no home folder: numba's default stands
+        return
+    _os.environ["NUMBA_CACHE_DIR"] = str(base / "simsched" / "numba")
+
+
+_numba_cache_outside_site_packages()
+
