@@ -20,7 +20,7 @@ import os as _os
 from pathlib import Path as _Path
 
 
-def _numba_cache_outside_site_packages() -> None:
+def _numba_cache_outside_site_packages(here: _Path | None = None) -> None:
     """numba caches compiled kernels beside their source by default.  For an
     installed copy that is inside site-packages, where pip's install record
     does not list them: an uninstall leaves the folder behind, and a later
@@ -28,7 +28,7 @@ def _numba_cache_outside_site_packages() -> None:
     namespace package).  An installed copy caches in the user's cache
     folder instead; a checkout keeps numba's default.  (Set before any
     module imports numba; a NUMBA_CACHE_DIR the user set wins.)"""
-    here = _Path(__file__).resolve().parent
+    here = here or _Path(__file__).resolve().parent
     if "NUMBA_CACHE_DIR" in _os.environ or not {"site-packages", "dist-packages"} & set(
             here.parts):
         return
