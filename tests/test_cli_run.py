@@ -122,8 +122,10 @@ def test_run_replaces_only_a_run_of_the_same_configuration(tiny, tmp_path, capsy
     first = (out / "run.json").read_text()
     capsys.readouterr()
     assert main([*base, "--policy", "round_robin"]) == 2
-    one_line_error(capsys, "holds a run of another policy; choose another --out or pass "
-                           "--replace")
+    err = one_line_error(capsys, "holds a run of another configuration (policy.name")
+    assert err.endswith("differ); choose another --out or pass --replace")
+    assert main([*base, "--steps", "2"]) == 2  # named by the key inside the scenario entry
+    one_line_error(capsys, "holds a run of another configuration (scenario.steps differ)")
     assert (out / "run.json").read_text() == first
     assert main([*base, "--policy", "round_robin", "--replace"]) == 0
     doc = json.loads((out / "run.json").read_text())

@@ -217,9 +217,21 @@ def check_run_out(out: str | Path, config: dict, *, replace: bool = False) -> No
         return
     config = json.loads(json.dumps(config))  # as run.json holds it (lists, not tuples)
     if old is not None and old != config and not replace:
-        diff = sorted(k for k in set(old) | set(config) if old.get(k) != config.get(k))
-        raise ConfigError(str(out), None, f"holds a run of another {', '.join(diff)}; "
-                          "choose another --out or pass --replace")
+        raise ConfigError(str(out), None, f"holds a run of another configuration "
+                          f"({', '.join(_differences(old, config))} differ); choose another "
+                          "--out or pass --replace")
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """The dotted keys whose values differ (tables compared key by key)."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}")
+    return out
 
 
 def _check_replaceable(out: Path) -> None:
