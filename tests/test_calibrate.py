@@ -84,6 +84,21 @@ def test_fit_knee_between_fit_sizes_and_too_few_points():
     assert fit_knee(n[:4], t[:4]) is None  # two measured segments need five points
 
 
+def test_fit_knee_is_not_placed_by_rounding_past_the_second_to_last_point():
+    # A knee between the last two fit sizes leaves the upper segment one point,
+    # which its slope fits exactly wherever the knee sits: the residual is flat
+    # there, so the refinement stays where both segments keep two points.
+    # Rounding-level changes of the times (another BLAS build) then leave the
+    # knee where it was.
+    n = np.array([100, 300, 1000, 3000, 10_000, 20_000, 40_000], dtype=float)
+    t = 2e-6 + 1e-9 * np.minimum(n, 30_000) + 4e-9 * np.maximum(n - 30_000, 0)
+    rng = np.random.default_rng(3)
+    knees = [fit_knee(n, t * (1 + 1e-15 * rng.standard_normal(n.size))).params[3]
+             for _ in range(8)]
+    assert max(knees) <= 20_000 * (1 + 1e-12)
+    assert np.ptp(knees) <= 1e-6 * 20_000
+
+
 def test_smooth_power_law_gets_the_loglog_model():
     # t ~ n^0.6 bends everywhere: neither one line nor two fit it, the knots do.
     sizes = np.geomspace(10, 1e6, 21).round()

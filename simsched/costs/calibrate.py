@@ -129,9 +129,14 @@ def fit_knee(n: np.ndarray, t: np.ndarray) -> KindFit | None:
         return None
     grid = range(1, n.size - 1)
     i = min(grid, key=lambda j: _knee_residual(n, t, n[j])[0])
+    # Refine on the sides that keep two fit points on each segment.  Past the
+    # second or the second-to-last point one segment has a single point, which
+    # its slope fits exactly wherever the knee is: the residual is flat there,
+    # and rounding (which differs between BLAS builds) would place the knee.
+    lo = n[i - 1] if i > 1 else n[i]
+    hi = n[i + 1] if i < n.size - 2 else n[i]
     best = minimize_scalar(lambda lk: _knee_residual(n, t, np.exp(lk))[0], method="bounded",
-                           bounds=(np.log(n[i - 1]), np.log(n[i + 1])),
-                           options={"xatol": 1e-4})
+                           bounds=(np.log(lo), np.log(hi)), options={"xatol": 1e-4})
     # Keep the grid point if the refinement found nothing better (flat residual).
     knee = float(np.exp(best.x)) if best.fun <= _knee_residual(n, t, n[i])[0] else float(n[i])
     _, (a, b, c) = _knee_residual(n, t, knee)
