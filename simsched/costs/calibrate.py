@@ -119,7 +119,8 @@ def fit_knee(n: np.ndarray, t: np.ndarray) -> KindFit | None:
 
     The knee is searched among the interior fit sizes (at least two points on
     each side, so both slopes are measured), then refined continuously in log
-    size between the neighbours of the best one.  Same objective as
+    size between the neighbours of the best one, but never past the second or
+    the second-to-last fit size (both slopes stay measured).  Same objective as
     :func:`fit_affine` (relative error), so the two are comparable.
     None when there are too few points for two measured segments.
     """
