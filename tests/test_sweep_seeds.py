@@ -102,3 +102,23 @@ def test_a_one_seed_sweep_lists_its_seed_for_every_point(five, tmp_path):
     assert [r.split(",")[col] for r in rows[1:]] == ["99", "99"]
     assert {p["seed"] for p in json.loads((out / "sweep.json").read_text())["points"]} == {99}
     assert json.loads((out / "sweep.json").read_text())["identity"]["seed"] == 99
+
+
+def test_sweep_bar_never_passes_its_total_from_fractional_moves(recwarn):
+    # Three groups of 19 points report their share done in steps of a tenth:
+    # summed as floats those moves overshoot 57 (tqdm then warns and shows a
+    # negative time left); the bar sets its count from whole points instead.
+    from simsched.experiments.sweep import _Bar
+
+    bar = _Bar(57, 0, enabled=True)
+    try:
+        for g in range(3):
+            key = (0, f"g{g}")
+            for k in range(1, 10):
+                bar.in_flight(key, 19 * k / 10)
+                assert bar.tqdm.n <= 57
+            bar.written(19, key)
+        assert bar.tqdm.n == 57
+    finally:
+        bar.close()
+    assert not [w for w in recwarn if "clamping" in str(w.message)]

@@ -348,33 +348,28 @@ def sweep_many(specs: Sequence[SweepSpec], *, jobs: int | None = None, executor:
     try:
         traces = [traced(o) for o in opened[:early]] + [None] * len(late)
         sweeps = [planned(o, t) for o, t in zip(opened, traces, strict=True)]
-        bar = _bar(sum(len(o.points) for o in opened), sum(len(o.done) for o in opened),
+        bar = _Bar(sum(len(o.points) for o in opened), sum(len(o.done) for o in opened),
                    progress)
 
-        def finished(s: int, res: PointOutput, step: float = 1.0) -> None:
+        def finished(s: int, res: PointOutput, count: bool = True) -> None:
             opened[s].finished(res, time.perf_counter() - t0)
-            if step:
-                bar.update(step)
+            if count:
+                bar.written(1)
             if on_point is not None:
                 on_point(s, res)
 
-        # The bar counts points; a group in flight adds its fraction of its
-        # points done, which its points take back when they are written.
-        inflight: dict[tuple[int, str], float] = {}
         sizes: dict[tuple[int, str], int] = {}
 
         def advance(key: tuple[int, str], fraction: float) -> None:
             if key in sizes:
-                new = fraction * sizes[key]
-                bar.update(new - inflight.get(key, 0.0))
-                inflight[key] = new
+                bar.in_flight(key, fraction * sizes[key])
 
         def group_done(group: GroupJob, results: list[PointOutput]) -> None:
             key = pool.group_key(group)
             sizes.pop(key, None)
             for res in results:
-                finished(group.sweep, res, step=0.0)
-            bar.update(len(results) - inflight.pop(key, 0.0))  # one move: never below 0
+                finished(group.sweep, res, count=False)
+            bar.written(len(results), key)
 
         def late_groups() -> list[GroupJob]:
             """The late sweeps' groups, once their traces exist (indices as in ``opened``)."""
@@ -476,12 +471,39 @@ def _dask_client(address: str | None, client):
                       f"within {DASK_CONNECT_TIMEOUT_S:g} s ({msg[:120]})")
 
 
-def _bar(total: int, initial: int, enabled: bool):
-    from tqdm import tqdm
+class _Bar:
+    """The sweep's progress bar: points written, plus the share of its points
+    each group in flight has done (``in_flight``), which its points take back
+    when they are written.  The count is set from those two, never summed
+    from fractional moves, so float drift cannot take it past the total."""
 
-    # n is fractional while groups are in flight (their share of steps done)
-    return tqdm(total=total, initial=initial, desc="sweep", unit="point", disable=not enabled,
-                dynamic_ncols=True,
-                bar_format="{l_bar}{bar}| {n:.1f}/{total_fmt} [{elapsed}<{remaining}, "
-                           "{rate_fmt}{postfix}]")
+    def __init__(self, total: int, initial: int, enabled: bool) -> None:
+        from tqdm import tqdm
 
+        self.total, self.whole = total, initial
+        self.inflight: dict[tuple[int, str], float] = {}
+        self.tqdm = tqdm(total=total, initial=initial, desc="sweep", unit="point",
+                         disable=not enabled, dynamic_ncols=True,
+                         bar_format="{l_bar}{bar}| {n:.1f}/{total_fmt} [{elapsed}<{remaining}, "
+                                    "{rate_fmt}{postfix}]")
+
+    @property
+    def n(self) -> float:
+        return min(self.total, self.whole + sum(self.inflight.values()))
+
+    def in_flight(self, key: tuple[int, str], points_done: float) -> None:
+        self.inflight[key] = points_done
+        self._show()
+
+    def written(self, points: int, key: tuple[int, str] | None = None) -> None:
+        self.whole += points
+        self.inflight.pop(key, None)
+        self._show()
+
+    def _show(self) -> None:
+        move = self.n - self.tqdm.n
+        if move:
+            self.tqdm.update(move)
+
+    def close(self) -> None:
+        self.tqdm.close()
