@@ -73,6 +73,14 @@ def test_save_png_and_svg(run_dir):
     assert "<svg" in files[1].read_text()[:500]
 
 
+def test_an_out_with_an_extension_names_the_pair(run_dir, tmp_path):
+    # chart.png and chart.svg, not chart.png.png; another suffix stays in the name
+    assert [f.name for f in save_gantt(run_dir, 0, tmp_path / "chart.png")] == ["chart.png",
+                                                                                "chart.svg"]
+    assert [f.name for f in save_gantt(run_dir, 0, tmp_path / "it.0")] == ["it.0.png",
+                                                                           "it.0.svg"]
+
+
 def test_a_rerun_replaces_the_chart_of_another_iteration(run_dir, tmp_path):
     from simsched.experiments.figures import draw_gantt
 

@@ -19,7 +19,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iteration", type=int, default=None, metavar="K",
                    help="gantt: the iteration of the chart (default 0; negative from the end)")
     p.add_argument("--out", default=None, metavar="FILE",
-                   help="output file (gantt: the name without extension); default in RUN_DIR")
+                   help="output file (gantt: the name of the PNG and SVG pair, with or without "
+                        "extension); default in RUN_DIR")
     p.set_defaults(func=run)
 
 

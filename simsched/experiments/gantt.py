@@ -150,7 +150,8 @@ def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None 
 def save_gantt(run: str | Path | RunTables, iteration: int, out: str | Path | None = None,
                formats: tuple[str, ...] = ("png", "svg")) -> list[Path]:
     """Write the chart as ``<out>.png`` and ``<out>.svg`` (default
-    ``<run>/gantt-<iteration>``); returns the files."""
+    ``<run>/gantt-<iteration>``; an ``out`` ending in one of ``formats`` names
+    the same pair); returns the files."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -166,6 +167,8 @@ def save_gantt(run: str | Path | RunTables, iteration: int, out: str | Path | No
             raise ConfigError("--out", None, "needed when plotting an in-memory run")
         out = Path(run) / f"gantt-{iteration}"
     out = Path(out)
+    if out.suffix.lower().lstrip(".") in formats:  # chart.png: the name is chart
+        out = out.with_suffix("")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig = plot_gantt(tables, iteration)
     files = []
