@@ -261,6 +261,20 @@ def test_write_run_never_replaces_a_foreign_folder(tiny, tmp_path):
     write_run(sim, tmp_path / "run")  # a run folder is replaced
 
 
+def test_written_folder_is_the_text_a_sweep_worker_sends(tiny, tmp_path):
+    # write_run streams each file to disk; run_files makes the texts a sweep
+    # point is written from: the same bytes, the same files
+    from simsched.experiments.results import run_files
+
+    sim = simulate(RunConfig(str(tiny), gpus=2, cpus=0))
+    out = write_run(sim, tmp_path / "run", tasks="1,-1")
+    texts = run_files(sim, tasks="1,-1")
+    assert sorted(p.name for p in out.iterdir()) == sorted(texts)
+    for name, text in texts.items():
+        assert (out / name).read_bytes() == text.encode(), name
+    assert not (tmp_path / "run.partial").exists()
+
+
 def test_select_iterations():
     assert select_iterations("all", 3) == [0, 1, 2]
     assert select_iterations("none", 3) == []

@@ -10,6 +10,7 @@ start of the row's iteration.  Plots and trace exporters read
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -108,8 +109,14 @@ RUN_LEVEL_DECISIONS = ("repartition", "threshold", "note")
 
 def write_run(sim: Simulation, out: str | Path, *, tasks: str | list[int] | None = "all",
               reference: dict[str, float] | None = None) -> Path:
-    """Write the results folder of ``sim`` to ``out`` and return it (see :func:`run_files`)."""
-    return write_files(out, run_files(sim, tasks=tasks, reference=reference))
+    """Write the results folder of ``sim`` to ``out`` and return it (see
+    :func:`run_files`); each file goes straight to disk as it is made, so a
+    full paper run's ~0.4 GB of tables is never held as text."""
+    out = Path(out)
+    with _partial_folder(out) as tmp:
+        _emit_run(sim, lambda name: open(tmp / name, "w", newline="", encoding="utf-8"),
+                  tasks=tasks, reference=reference)
+    return out
 
 
 def run_files(sim: Simulation, *, tasks: str | list[int] | None = "all",
@@ -121,47 +128,70 @@ def run_files(sim: Simulation, *, tasks: str | list[int] | None = "all",
     """
     import io
 
-    result = sim.result
-    detail = select_iterations(tasks, len(result.iterations))
-    keep = set(detail)
-    bufs = {name: io.StringIO() for name in ("iterations.csv", "tasks.csv", "transfers.csv",
-                                             "decisions.csv")}
-    rows = result.summary_rows()
-    _csv_to(bufs["iterations.csv"], rows, None)
-    write_task_csv(result, detail, bufs["tasks.csv"])
-    _records_to(bufs["transfers.csv"], TransferRecord,
-                (tr for i in detail for tr in result.iterations[i].transfers))
-    # Filter before converting: a collision-heavy run logs millions of decisions.
-    _records_to(bufs["decisions.csv"], Decision,
-                result.log.of_iterations(keep, set(RUN_LEVEL_DECISIONS)))
-    doc = run_document(sim, detail)
-    if reference:
-        doc["summary"]["reference"] = reference
-    files = {name: b.getvalue() for name, b in bufs.items()}
-    files["iterations.json"] = json.dumps(rows)
-    files["run.json"] = json.dumps(doc, indent=1, allow_nan=False)
+    files: dict[str, str] = {}
+
+    @contextlib.contextmanager
+    def to_text(name: str):
+        buf = io.StringIO()
+        yield buf
+        files[name] = buf.getvalue()
+
+    _emit_run(sim, to_text, tasks=tasks, reference=reference)
     return files
 
 
+def _emit_run(sim: Simulation, open_text, *, tasks, reference) -> None:
+    """Make the results folder's files one by one, each written through
+    ``open_text(name)`` (a context manager giving a text file)."""
+    result = sim.result
+    detail = select_iterations(tasks, len(result.iterations))
+    keep = set(detail)
+    rows = result.summary_rows()
+    with open_text("iterations.csv") as fh:
+        _csv_to(fh, rows, None)
+    with open_text("tasks.csv") as fh:
+        write_task_csv(result, detail, fh)
+    with open_text("transfers.csv") as fh:
+        _records_to(fh, TransferRecord,
+                    (tr for i in detail for tr in result.iterations[i].transfers))
+    with open_text("decisions.csv") as fh:
+        # Filter before converting: a collision-heavy run logs millions of decisions.
+        _records_to(fh, Decision, result.log.of_iterations(keep, set(RUN_LEVEL_DECISIONS)))
+    doc = run_document(sim, detail)
+    if reference:
+        doc["summary"]["reference"] = reference
+    with open_text("iterations.json") as fh:
+        fh.write(json.dumps(rows))
+    with open_text("run.json") as fh:  # last: a folder with run.json has every file
+        fh.write(json.dumps(doc, indent=1, allow_nan=False))
+
+
 def write_files(out: str | Path, files: dict[str, str], *, damaged_ok: bool = False) -> Path:
-    """Write ``files`` as the folder ``out``, atomically: into ``<out>.partial``
-    first, moved into place at the end, so an interrupted write never leaves a
-    half folder posing as a run.  An existing ``out`` is replaced only if it is
+    """Write ``files`` as the folder ``out``, atomically (:func:`_partial_folder`)."""
+    out = Path(out)
+    with _partial_folder(out, damaged_ok) as tmp:
+        for name, text in files.items():
+            (tmp / name).write_text(text)
+    return out
+
+
+@contextlib.contextmanager
+def _partial_folder(out: Path, damaged_ok: bool = False):
+    """A context giving ``<out>.partial``, moved into place as ``out`` when the
+    block ends without error, so an interrupted write never leaves a half
+    folder posing as a run.  An existing ``out`` is replaced only if it is
     empty or a run folder (:func:`check_replaceable`; ``damaged_ok``: its
     run.json may be damaged, as in a sweep's own point folder, which its
     index vouches for)."""
-    out = Path(out)
     check_replaceable(out, damaged_ok)
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    for name, text in files.items():
-        (tmp / name).write_text(text)
+    yield tmp
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)
-    return out
 
 
 def write_task_csv(result: RunResult, iterations: list[int], dest) -> None:
