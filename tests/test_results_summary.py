@@ -32,6 +32,7 @@ def test_summary_of_two_fork_join_iterations_on_two_cpus():
 
 def test_speedup_pairs_iterations_and_averages_both_ways():
     sp = speedup(np.array([10.0, 5.0, 7.0]), np.array([5.0, 5.0]))
-    # of the means: 22/3 over 5; per iteration (paired over 2): 2 and 1
-    assert sp == {"speedup_of_means": pytest.approx(22 / 15), "speedup_mean": 1.5,
+    # both over the 2 paired steps (the reference's third is other physics):
+    # of the means 7.5 over 5; per iteration 2 and 1
+    assert sp == {"speedup_of_means": pytest.approx(1.5), "speedup_mean": 1.5,
                   "speedup_min": 1.0, "speedup_max": 2.0, "paired_iterations": 2}

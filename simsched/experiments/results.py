@@ -52,11 +52,13 @@ def summarize(result: RunResult) -> dict[str, Any]:
 
 
 def speedup(reference_makespans_s: np.ndarray, makespans_s: np.ndarray) -> dict[str, float]:
-    """Speedup against a reference run: of the mean makespans, and per iteration
-    (paired step by step over the steps both runs have)."""
+    """Speedup against a reference run: of the mean makespans, and per iteration,
+    both over the steps both runs have (paired step by step: a longer run's
+    extra steps are other physics, not a slower or faster schedule)."""
     n = min(len(reference_makespans_s), len(makespans_s))
-    per = np.asarray(reference_makespans_s[:n]) / np.asarray(makespans_s[:n])
-    return {"speedup_of_means": float(np.mean(reference_makespans_s) / np.mean(makespans_s)),
+    ref, ours = np.asarray(reference_makespans_s[:n]), np.asarray(makespans_s[:n])
+    per = ref / ours
+    return {"speedup_of_means": float(np.mean(ref) / np.mean(ours)),
             "speedup_mean": float(per.mean()), "speedup_min": float(per.min()),
             "speedup_max": float(per.max()), "paired_iterations": int(n)}
 
