@@ -333,6 +333,21 @@ def test_a_closed_stdout_ends_the_command_quietly(monkeypatch, capsys):
     assert capsys.readouterr().err == ""
 
 
+def test_a_real_pipe_closed_before_the_first_write_exits_141_without_a_traceback():
+    # The reader is gone before the command prints (`simsched list machines |
+    # true`): Python drops the buffer at the first failed write, so a flush
+    # alone would see no error; the pipe itself is asked.
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "simsched", "list", "machines"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141
+    assert err == ""
+
+
 @pytest.mark.parametrize("experiment, match", [
     pytest.param("gpus = -1", "tiny.toml: experiment.gpus: must be an integer >= 0, got -1",
                  id="negative gpus"),

@@ -50,6 +50,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _stdout_closed() -> bool:
+    """Whether stdout is a pipe (or socket) whose reader has gone away.
+
+    Asked of the descriptor first: after a failed write Python has dropped
+    the buffer, so a second flush can succeed on a pipe that is still broken.
+    """
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError, AttributeError):  # captured, closed or detached
+        fd = None
+    if fd is not None:
+        try:
+            import select
+
+            poller = select.poll()
+            poller.register(fd, select.POLLOUT)
+            if any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0)):
+                return True  # Linux: a pipe without readers polls as an error
+        except (OSError, ValueError, AttributeError):  # no poll on this platform
+            pass
     try:
         sys.stdout.flush()
     except BrokenPipeError:
