@@ -72,6 +72,12 @@ def test_parse_counts_and_options():
                     "priority_affinity_stealing": (("warmup_iterations", "1"),)}
     with pytest.raises(ConfigError, match="no policy of the sweep"):
         split_options(["work_stealing"], [("warmup_iterations", "1")])
+    # a policy's own value wins over the general one, in either order
+    for order in (1, -1):
+        given = [("warmup_iterations", "2"), ("priority_stealing.warmup_iterations", "3")]
+        opts = split_options(["priority_stealing", "priority_affinity_stealing"], given[::order])
+        assert opts == {"priority_stealing": (("warmup_iterations", "3"),),
+                        "priority_affinity_stealing": (("warmup_iterations", "2"),)}
 
 
 def test_sweep_in_process_matches_single_runs(tiny, tmp_path):

@@ -129,21 +129,24 @@ def seed_spread(points: Sequence[SweepPoint], summaries: dict[str, dict[str, Any
 
 def split_options(policies: Sequence[str], options: Sequence[tuple[str, Any]]
                   ) -> dict[str, tuple[tuple[str, Any], ...]]:
-    """Dispatch sweep options to the policies that take them (see :func:`plan_sweep`)."""
-    out: dict[str, list] = {p: [] for p in policies}
+    """Dispatch sweep options to the policies that take them (see :func:`plan_sweep`):
+    ``key=v`` to every policy that has the option, ``policy.key=v`` to that
+    policy only, where it wins over a ``key=v`` given too."""
+    general: dict[str, dict[str, Any]] = {p: {} for p in policies}
+    qualified: dict[str, dict[str, Any]] = {p: {} for p in policies}
     for name, value in options:
         target, dot, opt = name.rpartition(".")
         if dot:
-            if target not in out:
+            if target not in qualified:
                 raise ConfigError("--option", name, f"policy {target!r} is not in the sweep")
-            out[target].append((opt, value))
+            qualified[target][opt] = value
             continue
         takers = [p for p in policies if name in getattr(POLICIES.get(p), "options", {})]
         if not takers:
             raise ConfigError("--option", name, "no policy of the sweep has this option")
         for p in takers:
-            out[p].append((name, value))
-    return {p: tuple(v) for p, v in out.items()}
+            general[p][name] = value
+    return {p: tuple((general[p] | qualified[p]).items()) for p in policies}
 
 
 def parse_counts(flag: str, text: str, what: str = "counts") -> list[int]:
