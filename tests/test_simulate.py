@@ -118,19 +118,42 @@ def test_resolve_defaults_take_every_gpu_and_no_cpu_worker(tiny):
 
 def test_resolve_reads_experiment_table(tmp_path, cache_dir):
     extra = ('[experiment]\nmachine = "gtx295-dual-nehalem-2010"\npolicy = "round_robin"\n'
-             'gpus = 2\ncpus = 3\nrepetitions = 5\n')
+             'gpus = 2\ncpus = 3\n')
     run = resolve(RunConfig(str(write_scenario(tmp_path, extra=extra))))
     assert (run.machine_name, run.policy, run.gpus, run.cpus) == (
         "gtx295-dual-nehalem-2010", "round_robin", 2, 3)
-    # flags win over the file; lists describe sweeps and give no run default
+    # one value per key (a sweep names its lists on the command line), and
+    # a typo is refused rather than left to run the built-in default
     listed = write_scenario(tmp_path, extra='[experiment]\ngpus = [1, 2]\npolicy = "dmda"\n')
-    assert (resolve(RunConfig(str(listed))).gpus, resolve(RunConfig(str(listed))).policy) == (
-        8, "dmda")
+    with pytest.raises(ConfigError, match="experiment.gpus: must be int, got list"):
+        resolve(RunConfig(str(listed)))
+    for typo in ('polcy = "heft"', "gpu = 2", "[experiment.option]\nwarmup_iterations = 2"):
+        text = typo if typo.startswith("[") else f"[experiment]\n{typo}"
+        with pytest.raises(ConfigError, match=r"experiment\.(polcy|gpu|option): unknown key"):
+            resolve(RunConfig(str(write_scenario(tmp_path, extra=text + "\n"))))
     bad = write_scenario(tmp_path, extra='[experiment]\ngpus = "two"\n')
     with pytest.raises(ConfigError, match="experiment.gpus: must be int"):
         resolve(RunConfig(str(bad)))
     run = resolve(RunConfig(str(write_scenario(tmp_path, extra=extra)), gpus=1, policy="dmda"))
     assert (run.gpus, run.policy) == (1, "dmda")
+
+
+def test_experiment_options_go_with_the_files_policy(tmp_path, cache_dir):
+    extra = ('[experiment]\npolicy = "priority_stealing"\n'
+             '[experiment.options]\nwarmup_iterations = 2\n')
+    path = str(write_scenario(tmp_path, extra=extra))
+    assert resolve(RunConfig(path)).options["warmup_iterations"] == 2
+    assert resolve(RunConfig(path, policy="priority_stealing")).options["warmup_iterations"] == 2
+    # another policy runs without them (work stealing has no warm-up to refuse)
+    assert "warmup_iterations" not in resolve(RunConfig(path, policy="work_stealing")).options
+    # a flag still wins over the file
+    flagged = RunConfig(path, options=(("warmup_iterations", "1"),))
+    assert resolve(flagged).options["warmup_iterations"] == 1
+    # a file's value is TOML-typed: the text "3" is no integer there
+    quoted = extra.replace("= 2", '= "3"')
+    with pytest.raises(ConfigError, match=r"experiment\.options\.warmup_iterations: must be an "
+                                          "integer, got '3'"):
+        resolve(RunConfig(str(write_scenario(tmp_path, extra=quoted))))
 
 
 @pytest.mark.parametrize("cfg, match", [

@@ -52,8 +52,8 @@ from simsched.workload.trace import Trace, cache_root, find_cached, load_trace, 
 #: names neither runs on.
 DEFAULT_MACHINE = "gtx295-quad-nehalem-2010"
 DEFAULT_POLICY = "work_stealing"
-#: Scenario ``[experiment]`` keys this stage reads as defaults (others are
-#: left to the experiments that define them).
+#: Scenario ``[experiment]`` keys: the defaults of a run (any other key is
+#: refused, so that a typo never silently runs the built-in default).
 EXPERIMENT_KEYS = {"machine": str, "policy": str, "gpus": int, "cpus": int, "options": dict}
 
 
@@ -143,10 +143,14 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
             raise
         raise ConfigError(err.source, err.key, f"{err.detail} ({', '.join(origins)})") from None
     policy = cfg.policy or exp.get("policy") or DEFAULT_POLICY
-    file_options = exp.get("options", {})
-    options = {**file_options, **dict(cfg.options)}
+    # The file's options are those of its policy: a --policy naming another
+    # runs without them.  Their values are TOML-typed, checked as they are
+    # (never parsed as command-line text, so "3" is no integer there).
+    file_options = (exp.get("options", {})
+                    if policy == (exp.get("policy") or DEFAULT_POLICY) else {})
+    options = {**file_options, **coerce_options(policy, dict(cfg.options))}
     try:
-        pol = make_policy(policy, "--policy", **coerce_options(policy, options))
+        pol = make_policy(policy, "--policy", **options)
     except ConfigError as err:  # blame the file where the name or option came from it
         if err.source == "--policy" and cfg.policy is None and "policy" in exp:
             raise ConfigError(sc.source, "experiment.policy", err.detail) from None
@@ -167,17 +171,16 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
 
 
 def experiment_defaults(sc: Scenario) -> dict[str, Any]:
-    """The ``[experiment]`` keys this stage understands, type-checked.
-
-    A list (``gpus = [1, 2, 4, 8]``) describes a sweep, not one run: it gives
-    no default here.
-    """
+    """The ``[experiment]`` table, type-checked: one value per key (a sweep
+    names its lists on the command line); an unknown key is refused."""
+    unknown = sorted(set(sc.experiment) - set(EXPERIMENT_KEYS))
+    if unknown:
+        raise ConfigError(sc.source, f"experiment.{unknown[0]}",
+                          f"unknown key (known: {', '.join(EXPERIMENT_KEYS)})")
     out = {}
     for key, kind in EXPERIMENT_KEYS.items():
         if key in sc.experiment:
             value = sc.experiment[key]
-            if isinstance(value, list) and key != "options":
-                continue
             if isinstance(value, bool) or not isinstance(value, kind):
                 raise ConfigError(sc.source, f"experiment.{key}",
                                   f"must be {kind.__name__}, got {type(value).__name__}")
