@@ -11,6 +11,7 @@ import pytest
 from test_simulate import write_scenario, write_trace
 
 from simsched.errors import ConfigError
+from simsched.experiments.results import load_run
 from simsched.experiments.simulate import RunConfig, simulate
 from simsched.experiments.sweep import parse_counts, plan_sweep, split_options, sweep
 from simsched.scenario import load_scenario
@@ -415,6 +416,24 @@ def test_a_finished_sweep_reruns_without_its_trace(tiny, tmp_path, cache_dir):
     again = sweep(plan, tmp_path / "out", jobs=1, progress=False)
     assert again.ran == [] and sorted(again.skipped) == sorted(first.ran)
     assert not (cache_dir / "traces").exists()
+
+
+def test_a_rerun_asking_for_task_records_reruns_the_points_without_them(tiny, tmp_path):
+    plan = small_plan(tiny)[:2]
+    out = tmp_path / "out"
+    sweep(plan, out, jobs=1, progress=False)  # --tasks none
+    rows = (out / "points" / plan[0][0].key / "tasks.csv").read_text().splitlines()
+    assert len(rows) == 1  # the header only
+    again = sweep(plan, out, tasks="-1", jobs=1, progress=False)
+    assert sorted(again.ran) == sorted(p.key for p, _ in plan)
+    tables = load_run(out / "points" / plan[0][0].key)
+    assert tables.task_iterations == [2] and len(tables.tasks["iteration"]) > 0
+    # they hold those records now: nothing runs; fewer records asked for: neither
+    assert sweep(plan, out, tasks="2", jobs=1, progress=False).ran == []
+    assert sweep(plan, out, jobs=1, progress=False).ran == []
+    # a choice out of range is refused even with every point finished
+    with pytest.raises(ConfigError, match=r"--tasks: iteration 7 out of range \(0..2\)"):
+        sweep(plan, out, tasks="7", jobs=1, progress=False)
 
 
 def test_the_modules_left_out_of_the_code_fingerprint_never_run_in_a_sweep(tiny, tmp_path):

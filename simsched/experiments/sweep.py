@@ -34,6 +34,7 @@ of different inputs (:mod:`simsched.experiments.sweep_index`).
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -161,6 +162,15 @@ def _output(job: PointJob, trace: Trace, result, tasks, wall=None) -> PointOutpu
 _TRACES: dict[str, Trace] = {}
 
 
+def _kept_iterations(folder: Path) -> set[int]:
+    """The iterations whose task records a finished point's folder holds."""
+    try:
+        kept = json.loads((folder / "run.json").read_text(encoding="utf-8"))["task_iterations"]
+        return {int(i) for i in kept}
+    except (OSError, ValueError, KeyError, TypeError):
+        return set()
+
+
 def _load_trace(path: str) -> Trace:
     # One trace per worker process: every point of a sweep reads the same one.
     if path not in _TRACES:
@@ -208,6 +218,14 @@ class _OpenSweep:
         damaged = sorted(k for k, summary in read.items() if summary is None)
         self.summaries = {k: summary for k, summary in read.items() if summary is not None}
         self.done -= set(damaged)
+        # A finished point without the task records this run asks for (a rerun
+        # with another --tasks) runs again; the choice is checked even when
+        # every point is finished.
+        wanted = set(select_iterations(spec.tasks, self.first.steps))
+        worst = spec.tasks_at_worst or {}
+        lacking = sorted(k for k in self.done if k not in worst
+                         and not wanted <= _kept_iterations(self.out / "points" / k))
+        self.done -= set(lacking)
         self.todo = [(p, r) for p, r in self.points if p.key not in self.done]
         for p, _ in self.todo:  # a point's folder must take its results when it ends
             check_replaceable(self.out / "points" / p.key, damaged_ok=True)
@@ -215,11 +233,14 @@ class _OpenSweep:
             print(f"sweep {self.out}: {len(self.stale)} finished point(s) were computed from "
                   "other inputs (code, machine profile or calibration changed since); running "
                   "them again", flush=True)
+        if lacking and progress:
+            print(f"sweep {self.out}: {len(lacking)} finished point(s) lack the task records "
+                  f"of --tasks {spec.tasks}; running them again", flush=True)
         if damaged:  # always said: a damaged folder is news, not progress
             print(f"sweep {self.out}: the results of {len(damaged)} finished point(s) are "
                   f"damaged ({', '.join(damaged[:3])}{', ...' if len(damaged) > 3 else ''}); "
                   "running them again", file=sys.stderr, flush=True)
-        for k in [*self.stale, *damaged]:
+        for k in [*self.stale, *damaged, *lacking]:
             status[k] = "pending"
         self.ran: list[str] = []
         self.finished_s: float | None = None
