@@ -55,6 +55,17 @@ def test_disagreements_list_exactly_the_misses():
         "entry `fig4b_large_stealing_loses`."]
 
 
+def test_a_reduced_run_lists_its_misses_without_sending_the_reader_to_the_docs():
+    # the docs explain the full-size runs; at reduced sizes the intro says so once
+    summary = build_summary(hand_made(**{"fig4b-large": fig4b(3.5, 2.0, 3.0, 1.0)}),
+                            config={"scale": 0.05, "steps_cap": 10})
+    lines = report.disagreements(summary)
+    assert lines[0].startswith("These are reduced sizes (scale 0.05, the first 10 steps)")
+    assert "- `fig3_gpu8_average_speedup`: simulated 7.08 against 5.3 published, +33.6%." in lines
+    assert "- claim `fig4b_large_stealing_loses` does not hold." in lines
+    assert not [line for line in lines[1:] if "entry" in line]
+
+
 def test_every_disagreement_has_an_entry_in_the_docs():
     """Each key the report can send a reader to is explained in docs/reproduce.md."""
     from pathlib import Path
@@ -62,5 +73,7 @@ def test_every_disagreement_has_an_entry_in_the_docs():
     from simsched.experiments.published import CLAIMS, VALUES
 
     docs = (Path(__file__).resolve().parents[1] / report.DOCS).read_text()
-    assert [v.key for v in VALUES if f"`{v.key}`" not in docs] == []
-    assert [c.key for c in CLAIMS if f"`{c.key}`" not in docs] == []
+    why = docs[docs.index("## Why the simulation disagrees"):]
+    # an entry, not a mention: the key in bold in that section
+    assert [v.key for v in VALUES if f"**`{v.key}`**" not in why] == []
+    assert [c.key for c in CLAIMS if f"**`{c.key}`**" not in why] == []

@@ -93,7 +93,10 @@ def disagreements(summary: dict[str, Any]) -> list[str]:
     """One line per value that misses the goal and per claim that does not hold."""
     cfg = summary.get("config", {})
     lines = []
-    if cfg.get("scale") is not None or cfg.get("steps_cap") is not None:
+    reduced = cfg.get("scale") is not None or cfg.get("steps_cap") is not None
+    # The docs explain the full-size runs: a reduced run's misses get no link.
+    why = (lambda key: ".") if reduced else (lambda key: f" — explained in {DOCS}, entry `{key}`.")
+    if reduced:
         lines += [f"These are reduced sizes (scale {cfg.get('scale')}, the first "
                   f"{cfg.get('steps_cap')} steps): a smoke check, whose numbers are not "
                   f"expected to match the paper; the entries of {DOCS} explain the "
@@ -112,10 +115,10 @@ def disagreements(summary: dict[str, Any]) -> list[str]:
             continue
         lines.append(f"- `{key}`: simulated {_num(v['simulated'], v['unit'])} against "
                      f"{_num(v['published'], v['unit'])} published, "
-                     f"{_pct(v['relative_error'])} — explained in {DOCS}, entry `{key}`.")
+                     f"{_pct(v['relative_error'])}{why(key)}")
     for key, c in summary["claims"].items():
         if not c["holds"]:
-            lines.append(f"- claim `{key}` does not hold — explained in {DOCS}, entry `{key}`.")
+            lines.append(f"- claim `{key}` does not hold{why(key)}")
     return lines or ["Every published value meets its goal and every claim holds."]
 
 
