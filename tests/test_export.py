@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 
@@ -131,8 +132,13 @@ def test_export_from_memory_and_bad_input(run_dir, tmp_path):
     tables = load_run(run_dir)
     with pytest.raises(ConfigError, match="--format"):
         export_run(run_dir, "otf2")
-    with pytest.raises(ConfigError, match="iteration 7 has no task records"):
+    with pytest.raises(ConfigError, match=r"--iterations: iteration 7 out of range \(0..2\)"):
         chrome_trace(tables, [7])
+    assert chrome_trace(tables, [-1]) == chrome_trace(tables, [2])  # from the end, as --tasks
+    sel = tables.tasks["iteration"] == 2  # a run that kept the tasks of its last step only
+    last_only = dataclasses.replace(tables, tasks={c: v[sel] for c, v in tables.tasks.items()})
+    with pytest.raises(ConfigError, match=r"iteration 1 has no task records \(recorded: 2..2\)"):
+        chrome_trace(last_only, [1])
     with pytest.raises(ConfigError, match="not a simsched results folder"):
         export_run(tmp_path, "chrome")
     assert np.isfinite(tables.offsets_s()).all()

@@ -14,8 +14,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR")
     p.add_argument("--format", required=True, choices=("chrome", "paje", "gantt"))
     p.add_argument("--iterations", default=None, metavar="LIST",
-                   help="chrome, paje: iterations to export (default: every one with task "
-                        "records)")
+                   help="chrome, paje: iterations to export, e.g. 0,-1 (negative from the "
+                        "end; default: every one with task records)")
     p.add_argument("--iteration", type=int, default=None, metavar="K",
                    help="gantt: the iteration of the chart (default 0; negative from the end)")
     p.add_argument("--out", default=None, metavar="FILE",

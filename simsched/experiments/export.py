@@ -34,14 +34,21 @@ FORMATS = ("chrome", "paje")
 
 
 def pick_iterations(tables: RunTables, iterations: list[int] | None) -> list[int]:
-    """The iterations to export: those given (each must have task records),
-    else every iteration that has them."""
+    """The iterations to export: those given (negative from the end of the
+    run, as ``--tasks``; each must have task records), else every iteration
+    that has them."""
     have = tables.task_iterations
     if iterations is None:
         if not have:
             raise ConfigError("run", "tasks.csv", "no iteration has task records (rerun with "
                               "--tasks all or a list of iterations)")
         return have
+    n = len(tables.makespans_s())
+    bad = [i for i in iterations if not -n <= i < n]
+    if bad:
+        raise ConfigError("--iterations", None, f"iteration {bad[0]} out of range "
+                          f"(0..{n - 1})")
+    iterations = [i % n for i in iterations]
     missing = [i for i in iterations if i not in have]
     if missing:
         raise ConfigError("--iterations", None, f"iteration {missing[0]} has no task records "
