@@ -116,6 +116,18 @@ def test_a_calibration_whose_machine_is_not_an_object_is_refused(tmp_path, capsy
     one_line_error(capsys, "cal.json: machine: must be an object, got 'x'")
 
 
+def test_validate_names_the_kernel_kinds_a_calibration_lacks(tmp_path, capsys):
+    # a run would stop at its first task of such a kind: validate says so first
+    path = calibration(tmp_path)
+    doc = json.loads(path.read_text())
+    del doc["kinds"]["build_rhs"]
+    path.write_text(json.dumps(doc))
+    assert main(["validate", str(path)]) == 2
+    one_line_error(capsys, "cal.json: kinds: missing kernel kind build_rhs (run `simsched "
+                           "calibrate`")
+    assert main(["validate", str(calibration(tmp_path))]) == 0  # the bundled one has them all
+
+
 def test_merging_a_calibration_without_points_names_the_kind(tmp_path, capsys):
     out = tmp_path / "merged.json"
     assert main(["calibrate", "--merge", str(calibration(tmp_path, points=[])),

@@ -74,6 +74,13 @@ def check(name: str, kind: str = "auto") -> str:
         return (f"machine {m.name!r}: {m.cpu.cores} cores ({m.cpu.model}), {gpus}, "
                 f"{len(m.links)} links, peer-to-peer {'on' if m.peer_to_peer else 'off'}")
     from simsched.costs import load_cpu_model
+    from simsched.costs.kernels_bench import KINDS  # the kinds a run's tasks have
+    from simsched.errors import ConfigError
 
     model = load_cpu_model(path)
+    missing = [k for k in KINDS if k not in model.fits]
+    if missing:  # a run needs them all: it would stop at its first task of such a kind
+        raise ConfigError(path, "kinds", f"missing kernel kind{'s' * (len(missing) > 1)} "
+                          f"{', '.join(missing)} (run `simsched calibrate`, or --merge it "
+                          "with a file that has them)")
     return f"CPU calibration: {len(model.kinds)} kernel kinds ({', '.join(model.kinds[:4])}, ...)"
