@@ -17,6 +17,7 @@ from simsched.experiments.sweep import parse_counts, plan_sweep, split_options, 
 from simsched.scenario import load_scenario
 
 MACHINE = "gtx295-dual-nehalem-2010"
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
@@ -416,6 +417,26 @@ def test_a_finished_sweep_reruns_without_its_trace(tiny, tmp_path, cache_dir):
     again = sweep(plan, tmp_path / "out", jobs=1, progress=False)
     assert again.ran == [] and sorted(again.skipped) == sorted(first.ran)
     assert not (cache_dir / "traces").exists()
+
+
+def test_points_are_named_by_the_profiles_name_and_two_profiles_of_one_name_refused(tiny,
+                                                                                    tmp_path):
+    text = (REPO / "models" / f"{MACHINE}.toml").read_text()
+    mine = tmp_path / "my-file.toml"
+    mine.write_text(text.replace(f'name = "{MACHINE}"', 'name = "my-machine"'))
+    plan = plan_sweep(str(tiny), gpus=[1], cpus=[0], policies=["work_stealing"],
+                      machines=[str(mine)])
+    assert [p.key for p, _ in plan] == ["my-machine.1g0c.work_stealing"]
+    same = [str(mine), str(tmp_path / "." / "my-file.toml")]  # one file, two spellings
+    with pytest.raises(ConfigError, match="appears twice"):
+        plan_sweep(str(tiny), gpus=[1], cpus=[0], policies=["work_stealing"], machines=same)
+    (tmp_path / "b").mkdir()
+    other = tmp_path / "b" / "my-file.toml"
+    other.write_text(mine.read_text())  # the same text in another file
+    with pytest.raises(ConfigError, match=r"--machine: .* and .* are two profiles named "
+                                          r"'my-machine'"):
+        plan_sweep(str(tiny), gpus=[1], cpus=[0], policies=["work_stealing"],
+                   machines=[str(mine), str(other)])
 
 
 def test_a_rerun_asking_for_task_records_reruns_the_points_without_them(tiny, tmp_path):

@@ -6,9 +6,9 @@ lists and options, and the spread of a sweep over seeds (:func:`seed_spread`).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +22,9 @@ from simsched.scenario import load_scenario
 @dataclass(frozen=True)
 class SweepPoint:
     """One point of the cross product; ``key`` names its folder.
+
+    machine: the profile's own ``name`` (a ``--machine`` given as a file is
+    named by what it says, not by its file name).
 
     seed: set only in a sweep over seeds (``--seeds``), where it is one of
     the point's coordinates (the key ends in ``.s<seed>``); otherwise every
@@ -39,13 +42,13 @@ class SweepPoint:
     def key(self) -> str:
         opts = "".join(f"+{k}={v}" for k, v in self.options)
         seed = "" if self.seed is None else f".s{self.seed}"
-        return f"{Path(self.machine).stem}.{self.gpus}g{self.cpus}c.{self.policy}{opts}{seed}"
+        return f"{self.machine}.{self.gpus}g{self.cpus}c.{self.policy}{opts}{seed}"
 
     @property
     def configuration(self) -> str:
         """The key without the seed: the points that differ by their seed alone share it."""
         opts = "".join(f"+{k}={v}" for k, v in self.options)
-        return f"{Path(self.machine).stem}.{self.gpus}g{self.cpus}c.{self.policy}{opts}"
+        return f"{self.machine}.{self.gpus}g{self.cpus}c.{self.policy}{opts}"
 
     def row(self) -> dict[str, Any]:
         return {"key": self.key, "machine": self.machine, "gpus": self.gpus, "cpus": self.cpus,
@@ -79,6 +82,7 @@ def plan_sweep(scenario: str, *, gpus: Sequence[int], cpus: Sequence[int],
     sc = load_scenario(scenario, scale=scale, steps=steps)
     per_policy = split_options(policies, options)
     out = []
+    sources: dict[str, tuple[str | None, str]] = {}  # profile name -> (as given, its file)
     for machine in machines:
         for g in gpus:
             for c in cpus:
@@ -93,8 +97,14 @@ def plan_sweep(scenario: str, *, gpus: Sequence[int], cpus: Sequence[int],
                             if seeds is not None:
                                 at += f", seed {s}"
                             raise ConfigError("sweep", at, str(err)) from None
-                        out.append((SweepPoint(run.machine_name if machine is None else machine,
-                                               g, c, pol, per_policy[pol],
+                        here = os.path.realpath(run.profile.source)
+                        given, source = sources.setdefault(run.machine_name, (machine, here))
+                        if source != here:
+                            raise ConfigError("--machine", None, f"{given or 'the default'} and "
+                                              f"{machine or 'the default'} are two profiles "
+                                              f"named {run.machine_name!r}: a point's folder is "
+                                              "named by its machine's name")
+                        out.append((SweepPoint(run.machine_name, g, c, pol, per_policy[pol],
                                                None if seeds is None else s), run))
     keys = [p.key for p, _ in out]
     dup = next((k for k in keys if keys.count(k) > 1), None)
