@@ -485,7 +485,8 @@ def test_the_modules_left_out_of_the_code_fingerprint_never_run_in_a_sweep(tiny,
     assert loaded.isdisjoint(readers)
 
 
-def test_a_finished_point_computed_from_an_edited_calibration_runs_again(tiny, tmp_path):
+def test_a_finished_point_computed_from_an_edited_calibration_runs_again(tiny, tmp_path,
+                                                                        monkeypatch):
     """Same for the CPU calibration: its content enters the fingerprint."""
     cal = tmp_path / "cal.json"
     doc = json.loads((Path(__file__).resolve().parents[1] / "models" / "calibration"
@@ -496,6 +497,11 @@ def test_a_finished_point_computed_from_an_edited_calibration_runs_again(tiny, t
     out = tmp_path / "out"
     first = sweep(plan, out, jobs=1, progress=False)
     assert sweep(plan, out, jobs=1, progress=False).ran == []
+    # the same file spelt another way is the same sweep, and its points are kept
+    monkeypatch.chdir(tmp_path)
+    spelt = plan_sweep(str(tiny), gpus=[0], cpus=[1, 2], policies=["work_stealing"],
+                       machines=[MACHINE], calibration="cal.json")
+    assert sweep(spelt, out, jobs=1, progress=False).ran == []
     key = f"{MACHINE}.0g1c.work_stealing"
     old = makespans(out, key)
     for entry in doc["kinds"].values():  # every CPU kernel twice as slow

@@ -40,7 +40,12 @@ def identity(run: ResolvedRun, seed_axis: bool = False) -> dict[str, Any]:
     return {"scenario": sc.name, "scenario_hash": scenario_hash(sc.physics_dict())[:16],
             "steps": sc.time.steps, "scale": sc.scale,
             "seed": "per point" if seed_axis else run.seed,
-            "calibration": run.cpu_model.source}
+            "calibration": _real(run.cpu_model.source)}
+
+
+def _real(path: str) -> str:
+    """One spelling per file (``cal.json``, ``./cal.json``, its absolute path)."""
+    return os.path.realpath(path) if path and not path.startswith("<") else path
 
 
 def point_fingerprint(run: ResolvedRun) -> str:
@@ -51,7 +56,10 @@ def point_fingerprint(run: ResolvedRun) -> str:
     the scenario's physics hash (the sweep identity) and the code fingerprint,
     which covers the physics revision.
     """
-    doc = {"config": run.describe(), "profile": repr(run.profile),
+    config = run.describe()
+    config["machine"] = config["machine"] | {"source": _real(config["machine"]["source"])}
+    config["calibration"] = _real(config["calibration"])
+    doc = {"config": config, "profile": repr(run.profile),
            "calibration": repr((run.cpu_model.fits, run.cpu_model.machine)),
            "scenario": scenario_hash(run.scenario.physics_dict()), "code": code_fingerprint()}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:20]
@@ -101,6 +109,9 @@ def open_index(out: Path, identity: dict, points: Iterable[SweepPoint]) -> dict:
             raise ConfigError(str(path), "points", "malformed (each point needs a key): a "
                               "damaged sweep index; remove it to run the sweep again, or "
                               "choose another --out")
+        if isinstance(old.get("identity"), dict) and isinstance(
+                old["identity"].get("calibration"), str):  # written before one spelling
+            old["identity"]["calibration"] = _real(old["identity"]["calibration"])
         if old.get("identity") != identity:
             diff = sorted(k for k in identity if old.get("identity", {}).get(k) != identity[k])
             axis = ["a seed per point" if s == "per point" else "one seed"
