@@ -138,6 +138,20 @@ def test_resolve_reads_experiment_table(tmp_path, cache_dir):
     assert (run.gpus, run.policy) == (1, "dmda")
 
 
+def test_experiment_machine_file_is_found_beside_the_scenario(tmp_path, cache_dir, monkeypatch):
+    repo = Path(__file__).resolve().parents[1]
+    (tmp_path / "w").mkdir()
+    text = (repo / "models" / "gtx295-dual-nehalem-2010.toml").read_text()
+    (tmp_path / "w" / "my.toml").write_text(text.replace('name = "gtx295-dual-nehalem-2010"',
+                                                         'name = "mine"'))
+    path = write_scenario(tmp_path / "w", extra='[experiment]\nmachine = "my.toml"\n')
+    monkeypatch.chdir(tmp_path)  # not the scenario's folder
+    assert resolve(RunConfig(str(path))).machine_name == "mine"
+    named = write_scenario(tmp_path / "w",
+                           extra='[experiment]\nmachine = "gtx295-dual-nehalem-2010"\n')
+    assert resolve(RunConfig(str(named))).machine_name == "gtx295-dual-nehalem-2010"
+
+
 def test_experiment_options_go_with_the_files_policy(tmp_path, cache_dir):
     extra = ('[experiment]\npolicy = "priority_stealing"\n'
              '[experiment.options]\nwarmup_iterations = 2\n')

@@ -120,7 +120,7 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
             raise ConfigError(flag, None, "is empty; leave it out for the default")
     sc = scenario or load_scenario(cfg.scenario, scale=cfg.scale, steps=cfg.steps)
     exp = experiment_defaults(sc)
-    machine = cfg.machine or exp.get("machine") or DEFAULT_MACHINE
+    machine = cfg.machine or _beside(sc, exp.get("machine")) or DEFAULT_MACHINE
     try:
         base = load_profile(machine)
     except ConfigError as err:
@@ -186,6 +186,15 @@ def experiment_defaults(sc: Scenario) -> dict[str, Any]:
                                   f"must be {kind.__name__}, got {type(value).__name__}")
             out[key] = value
     return out
+
+
+def _beside(sc: Scenario, machine: str | None) -> str | None:
+    """A scenario's ``experiment.machine``: a profile name, or a TOML file
+    relative to the scenario file (as a flag's path is to the shell's folder)."""
+    if machine is None or not (machine.endswith(".toml") or "/" in machine):
+        return machine
+    path = Path(machine)
+    return machine if path.is_absolute() else str(Path(sc.source).parent / path)
 
 
 def _origin(flag: str, given: int | None, sc: Scenario, key: str) -> str:
