@@ -195,8 +195,22 @@ def test_a_reference_with_a_nan_makespan_is_refused_before_the_run(tiny, run_dir
     out = tmp_path / "other"
     assert main(["run", str(tiny), "--gpus", "1", "--quiet", "--reference", str(run_dir),
                  "--out", str(out)]) == 2
-    one_line_error(capsys, "iterations.csv: makespan_s: not finite at iteration 0")
+    one_line_error(capsys, "iterations.csv: makespan_s: nan at iteration 0: not a time")
     assert not out.exists()
+    cells[col] = "-1.5"  # a negative time would make a negative speedup
+    (run_dir / "iterations.csv").write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]))
+    assert main(["run", str(tiny), "--gpus", "1", "--quiet", "--reference", str(run_dir),
+                 "--out", str(out)]) == 2
+    one_line_error(capsys, "iterations.csv: makespan_s: -1.5 at iteration 0: not a time")
+
+
+@pytest.mark.parametrize("name", ["tasks.csv", "transfers.csv", "decisions.csv",
+                                  "iterations.csv"])
+def test_a_results_folder_missing_a_table_is_refused_by_name(run_dir, capsys, name):
+    # (an export without transfers.csv would draw a run without its copies)
+    (run_dir / name).unlink()
+    assert main(["export", str(run_dir), "--format", "chrome"]) == 2
+    one_line_error(capsys, f"{name}: missing from the results folder")
 
 
 def test_export_never_overwrites_the_runs_own_files(run_dir, capsys):

@@ -384,6 +384,9 @@ def load_run(path: str | Path) -> RunTables:
     for name, header in (("iterations", None), ("tasks", TASK_COLUMNS),
                          ("transfers", [f.name for f in fields(TransferRecord)]),
                          ("decisions", [f.name for f in fields(Decision)])):
+        if not (folder / f"{name}.csv").is_file():  # every run writes all four
+            raise ConfigError(str(folder / f"{name}.csv"), None, "missing from the results "
+                              "folder (a damaged results folder)")
         tables[name] = read_csv(folder / f"{name}.csv", header)
     _check_tables(folder, tables)
     return RunTables(meta, **tables)
@@ -401,7 +404,7 @@ NUMERIC_COLUMNS = {
 def _check_tables(folder: Path, tables: dict[str, dict[str, np.ndarray]]) -> None:
     """ConfigError naming the file and column of a damaged results table: a
     column missing or holding something other than numbers, a makespan that
-    is not finite, a task record of an iteration the run does not have."""
+    is not a finite time >= 0, a task record of an iteration the run does not have."""
     for name, columns in NUMERIC_COLUMNS.items():
         table, path = tables[name], folder / f"{name}.csv"
         for col in columns:
@@ -412,10 +415,12 @@ def _check_tables(folder: Path, tables: dict[str, dict[str, np.ndarray]]) -> Non
                 raise ConfigError(str(path), col, "holds values that are not numbers (a "
                                   "damaged results folder)")
     makespans = tables["iterations"]["makespan_s"]
-    if not np.isfinite(makespans).all():
-        first = int(np.flatnonzero(~np.isfinite(makespans))[0])
+    bad = ~(np.isfinite(makespans) & (makespans >= 0))
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
         raise ConfigError(str(folder / "iterations.csv"), "makespan_s",
-                          f"not finite at iteration {first}")
+                          f"{float(makespans[first])!r} at iteration {first}: not a time "
+                          "(a damaged results folder)")
     for name in ("tasks", "transfers"):
         its = tables[name]["iteration"]
         if len(its) and (its.min() < 0 or its.max() >= len(makespans)):
