@@ -279,6 +279,9 @@ def test_results_folder_round_trip(tiny, tmp_path):
     n1 = sim.result.iterations[1].graph.n_tasks
     assert int((tables.tasks["iteration"] == 1).sum()) == n1
     assert np.allclose(tables.makespans_s(), sim.result.makespans_s)
+    for pu in ("gpu0", "gpu1"):  # each PU's time: compute, waiting for inputs, idle
+        cols = [tables.iterations[f"{what}_s.{pu}"] for what in ("busy", "wait", "idle")]
+        assert np.allclose(sum(cols), tables.makespans_s(), rtol=1e-9, atol=1e-15)
     sel = tables.tasks["iteration"] == 3
     assert np.allclose(tables.tasks["end_s"][sel], sim.result.iterations[3].task_end_s)
     kept = [d for d in sim.result.log if d.iteration in (1, 3)

@@ -115,8 +115,9 @@ class IterationResult:
                "n_transfers": self.n_transfers, "bytes_moved": self.bytes_moved,
                "steals_tried": self.steals_tried, "steals_ok": self.steals_ok,
                "steal_bytes": self.steal_bytes}
-        for i, name in enumerate(self.pu_names):
+        for i, name in enumerate(self.pu_names):  # busy + wait + idle = makespan
             row[f"busy_s.{name}"] = float(self.busy_s[i])
+            row[f"wait_s.{name}"] = float(self.transfer_wait_s[i])
             row[f"idle_s.{name}"] = float(self.idle_s[i])
         for ch, b in sorted(self.bytes_by_channel.items()):
             row[f"bytes.{ch}"] = int(b)
