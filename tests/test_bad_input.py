@@ -213,6 +213,31 @@ def test_a_results_folder_missing_a_table_is_refused_by_name(run_dir, capsys, na
     one_line_error(capsys, f"{name}: missing from the results folder")
 
 
+def test_errors_name_the_file_and_where_it_came_from(tiny, run_dir, tmp_path, capsys,
+                                                    monkeypatch):
+    cal = tmp_path / "cal.json"
+    cal.write_text("{}")
+    base = ["run", str(tiny), "--gpus", "1", "--quiet", "--out", str(tmp_path / "r")]
+    assert main([*base, "--reference", str(cal)]) == 2  # a file, not a run's folder
+    one_line_error(capsys, "cal.json: is a file, not a simsched results folder")
+    assert main([*base, "--reference", str(run_dir / "run.json")]) == 0  # stands for its folder
+    capsys.readouterr()
+    monkeypatch.setenv("SIMSCHED_CALIBRATION", str(tmp_path / "gone.json"))
+    assert main([*base, "--replace"]) == 2
+    one_line_error(capsys, "gone.json: no such calibration file named by $SIMSCHED_CALIBRATION")
+
+
+def test_an_out_folder_that_cannot_be_made_is_refused_before_the_run(tiny, tmp_path, capsys):
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("/proc is Linux's")
+    assert main(["run", str(tiny), "--gpus", "1", "--quiet", "--out", "/proc/simsched-run"]) == 2
+    err = one_line_error(capsys, "/proc/simsched-run: cannot ")
+    # as root the permission bits say yes, and only making a folder tells
+    assert "cannot make a folder in /proc" in err or "cannot write in /proc" in err
+
+
 def test_export_never_overwrites_the_runs_own_files(run_dir, capsys):
     for name in ("run.json", "iterations.json"):
         before = (run_dir / name).read_bytes()

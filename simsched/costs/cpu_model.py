@@ -178,7 +178,9 @@ def default_calibration_path() -> Path:
 def load_cpu_model(path: str | os.PathLike | None = None) -> CpuModel:
     """Read a calibration file (default: :func:`default_calibration_path`)."""
     p = Path(path) if path is not None else default_calibration_path()
-    text = read_text(p, missing="no such calibration file (run `simsched calibrate`)")
+    named = " named by $SIMSCHED_CALIBRATION" if path is None and \
+        os.environ.get("SIMSCHED_CALIBRATION") else ""
+    text = read_text(p, missing=f"no such calibration file{named} (run `simsched calibrate`)")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:

@@ -237,6 +237,15 @@ def check_writable(out: str | Path) -> None:
                               "another --out")
     if not os.access(where, os.W_OK | os.X_OK):
         raise ConfigError(str(out), None, f"cannot write in {where} (permission denied)")
+    # The permission bits do not tell everything (a read-only or virtual file
+    # system, or root, for whom access() always says yes): make a folder there.
+    import tempfile
+
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".simsched-probe-", dir=where))
+    except OSError as err:
+        raise ConfigError(str(out), None, f"cannot make a folder in {where} "
+                          f"({err.strerror or err})") from None
 
 
 def check_run_out(out: str | Path, config: dict, *, replace: bool = False) -> None:
@@ -372,6 +381,8 @@ def load_run(path: str | Path) -> RunTables:
     """Read a results folder written by :func:`write_run`; ConfigError if it is not one."""
     folder = Path(path)
     if folder.is_file():
+        if folder.name not in RUN_OWN_FILES:  # (a run's own file stands for its folder)
+            raise ConfigError(str(folder), None, "is a file, not a simsched results folder")
         folder = folder.parent
     try:
         meta = json.loads((folder / "run.json").read_text())
