@@ -88,6 +88,35 @@ def test_policy_options_of_the_wrong_type_are_refused(tiny, capsys, options, mat
     one_line_error(capsys, match)
 
 
+@pytest.mark.parametrize("options, match", [
+    pytest.param('policy = "priority_stealing"\n[experiment.options]\nwarmup_iterations = 200\n',
+                 "tiny.toml: experiment.options.warmup_iterations: warm-up of 200 iterations",
+                 id="warm-up past the run"),
+    pytest.param('gpus = 2\npolicy = "static_given"\n[experiment.options]\n'
+                 'mapping = {0 = 0, 1 = 1, 2 = 5, 3 = 1}\n',
+                 "tiny.toml: experiment.options.mapping.2: PU 5 does not exist (this machine's "
+                 "PUs: 0..1)", id="a PU the machine lacks"),
+])
+def test_a_policy_option_the_run_cannot_take_is_blamed_on_the_file(tiny, capsys, options,
+                                                                    match):
+    tiny.write_text(tiny.read_text() + f'[experiment]\nmachine = "{MACHINE}"\n' + options)
+    assert main(["validate", str(tiny)]) == 2
+    one_line_error(capsys, match)
+
+
+@pytest.mark.parametrize("mapping, match", [
+    pytest.param("{0 = 0, 1 = 1, 2 = 0, 3 = 1, 99 = 0}",
+                 "mapping.99: the scene has no object 99 (objects 0..3)", id="a stray object"),
+    pytest.param("{0 = 0, 1 = 1, 2 = 0}", "mapping: object 3 has no PU", id="an object left out"),
+])
+def test_a_static_mapping_names_the_object_it_gets_wrong(tiny, tmp_path, capsys, mapping,
+                                                         match):
+    tiny.write_text(tiny.read_text() + f'[experiment]\nmachine = "{MACHINE}"\ngpus = 2\n'
+                    f'policy = "static_given"\n[experiment.options]\nmapping = {mapping}\n')
+    assert main(["run", str(tiny), "--quiet", "--out", str(tmp_path / "r")]) == 2
+    one_line_error(capsys, match)
+
+
 def test_a_static_mapping_from_a_scenario_file_is_read_by_object_id(tiny, tmp_path, capsys):
     tiny.write_text(tiny.read_text() + f'[experiment]\nmachine = "{MACHINE}"\ngpus = 2\n'
                     'policy = "static_given"\n[experiment.options]\n'

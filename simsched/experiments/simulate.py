@@ -151,17 +151,19 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
     options = {**file_options, **coerce_options(policy, dict(cfg.options))}
     try:
         pol = make_policy(policy, "--policy", **options)
+        check_run = getattr(pol, "check_run", None)
+        if check_run is not None:  # it needs the PUs the policy will run on
+            pol.setup(Machine.from_profile(profile).pus(), np.random.default_rng(0),
+                      DecisionLog())
+            check_run(sc.time.steps)
     except ConfigError as err:  # blame the file where the name or option came from it
         if err.source == "--policy" and cfg.policy is None and "policy" in exp:
             raise ConfigError(sc.source, "experiment.policy", err.detail) from None
-        if err.key in file_options and err.key not in dict(cfg.options):
+        key = (err.key or "").split(".")[0]  # (mapping.3: the table's entry)
+        if key in file_options and key not in dict(cfg.options):
             raise ConfigError(sc.source, f"experiment.options.{err.key}",
                               f"{err.detail} ({err.source})") from None
         raise
-    check_run = getattr(pol, "check_run", None)
-    if check_run is not None:  # it needs the PUs the policy will run on
-        pol.setup(Machine.from_profile(profile).pus(), np.random.default_rng(0), DecisionLog())
-        check_run(sc.time.steps)
     seed = sc.seed if cfg.seed is None else cfg.seed
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError("--seed", None, f"must be an integer >= 0, got {seed!r}")

@@ -22,14 +22,33 @@ class StaticPolicy(Policy):
         for key in ("mapping", "partitions"):  # a scenario file's table has string keys
             self.config[key] = _ids(self.name, key, self.config[key])
 
+    def check_run(self, n_iterations: int) -> None:
+        """Refuse, before the run, an entry that names a PU the machine lacks."""
+        n = len(self.pus)
+        for key in ("mapping", "partitions"):
+            for ident, pu in self.config[key].items():
+                if not 0 <= pu < n:
+                    raise ConfigError(f"policy {self.name}", f"{key}.{ident}",
+                                      f"PU {pu} does not exist (this machine's PUs: 0..{n - 1})")
+
     def start_iteration(self, view: IterationView) -> dict[int, list[int]]:
         by_obj, by_part = self.config["mapping"], self.config["partitions"]
+        objects = {part.obj for part in view.graph.partitions}
+        stray = sorted(set(by_obj) - objects)
+        if stray:
+            raise ConfigError(f"policy {self.name}", f"mapping.{stray[0]}",
+                              f"the scene has no object {stray[0]} (objects "
+                              f"{min(objects)}..{max(objects)})")
         queues: dict[int, list[int]] = {pu.id: [] for pu in view.pus}
         for part in view.graph.partitions:
             pu = by_part.get(part.id, by_obj.get(part.obj))
-            if pu is None or pu not in queues:
+            if pu is None:
                 raise ConfigError(f"policy {self.name}", "mapping",
-                                  f"no valid PU for partition {part.label} (object {part.obj})")
+                                  f"object {part.obj} has no PU (partition {part.label}): map "
+                                  "every object")
+            if pu not in queues:  # (check_run says so before a run; a bare engine here)
+                raise ConfigError(f"policy {self.name}", "mapping", f"PU {pu} of partition "
+                                  f"{part.label} does not exist")
             queues[pu].append(part.id)
         return queues
 
