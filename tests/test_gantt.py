@@ -92,6 +92,33 @@ def test_a_rerun_replaces_the_chart_of_another_iteration(run_dir, tmp_path):
     assert files[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_the_zoom_holds_the_stretch_with_the_most_steals():
+    from simsched.experiments.gantt import zoom_window
+    from simsched.experiments.results import RunTables
+
+    def tables(times, makespan=1.2):
+        n = len(times)
+        decisions = {"iteration": np.zeros(n, dtype=int), "kind": np.array(["steal"] * n),
+                     "time_s": np.array(times, dtype=float), "pu": np.zeros(n, dtype=int)}
+        return RunTables({}, {"makespan_s": np.array([makespan])}, {}, {}, decisions)
+
+    # a twelfth of 1.2 s is 0.1 s: [0.5, 0.6) holds three steals, any other two or fewer
+    assert zoom_window(tables([0.1, 0.15, 0.5, 0.52, 0.55, 0.9]), 0) == pytest.approx((0.5, 0.6))
+    # never past the end of the iteration
+    assert zoom_window(tables([1.15, 1.18]), 0) == pytest.approx((1.1, 1.2))
+
+
+def test_the_chart_names_the_run_and_zooms_in_a_second_panel(run_dir):
+    fig = plot_gantt(load_run(run_dir), 1)
+    whole, zoom = fig.axes
+    assert whole.get_title().startswith("tiny on gtx295-dual-nehalem-2010 (4 GPUs + 4 CPUs), "
+                                        "work stealing\niteration 1: ")
+    assert zoom.get_title().startswith("zoom: ")
+    lo, hi = zoom.get_xlim()
+    assert 0 <= lo < hi <= whole.get_xlim()[1]
+    assert plot_gantt(load_run(run_dir), 1, zoom=False).axes[1:] == []
+
+
 def test_bad_iteration(run_dir):
     with pytest.raises(ConfigError, match="out of range"):
         save_gantt(run_dir, 5)

@@ -10,7 +10,11 @@ values, so objects with neighbouring ids look nothing alike) and, where the
 bar is wide enough, its id written on it: an object keeps its colour
 wherever it runs and a steal shows as a colour appearing on another row.
 Transfers are thin bars in a band under the row of the PU that waited for
-them; steals are a marker at the steal time on the thief's row.
+them (orange where they feed a stolen partition); steals are a marker at the
+steal time on the thief's row.  With thousands of partition runs the whole
+iteration shows where the PUs were busy, so a second panel zooms on the
+twelfth of it with the most steals (:func:`zoom_window`), where each object's
+bars are wide enough to carry its id.
 """
 
 from __future__ import annotations
@@ -87,18 +91,50 @@ def object_colours(obj) -> np.ndarray:
     return hsv_to_rgb(np.stack([hue, sat, val], axis=-1))
 
 
-def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None = None):
-    """Draw the chart on ``ax`` (a new figure if None); returns the figure."""
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
+#: The zoom panel's width: this share of the iteration.
+ZOOM_SHARE = 1 / 12
 
-    runs = partition_runs(tables, iteration)
-    pus = tables.pu_names
-    fig = ax.figure if ax is not None else plt.figure(figsize=(11, 0.45 * len(pus) + 1.8))
-    ax = ax if ax is not None else fig.add_subplot()
-    ms = 1e3  # milliseconds on the axis: iterations last 1-100 ms
+
+def zoom_window(tables: RunTables, iteration: int, share: float = ZOOM_SHARE
+                ) -> tuple[float, float]:
+    """(start_s, end_s) of the zoom panel: the stretch of ``share`` of the
+    iteration with the most steals, or with the most partition runs starting
+    where nothing is stolen; the earliest such stretch."""
     makespan = float(tables.makespans_s()[iteration])
+    width = share * makespan
+    if width <= 0:
+        return 0.0, makespan
+    d = tables.decisions
+    steal = (d["iteration"] == iteration) & (d["kind"] == "steal") if len(d["kind"]) else []
+    times = np.asarray(d["time_s"][steal] if np.any(steal) else
+                       partition_runs(tables, iteration)["start_s"], dtype=float)
+    if not len(times):
+        return 0.0, width
+    times = np.sort(times)
+    # each window starting at an event: how many events it holds
+    counts = np.searchsorted(times, times + width, side="left") - np.arange(len(times))
+    t0 = min(float(times[int(np.argmax(counts))]), makespan - width)
+    return max(0.0, t0), max(0.0, t0) + width
+
+
+def run_name(tables: RunTables) -> str:
+    """The run in a few words (scenario, machine, PUs, policy), for a title."""
+    cfg = tables.meta.get("config") or {}
+    sc, m, pol = (cfg.get(k) or {} for k in ("scenario", "machine", "policy"))
+    if not isinstance(sc, dict) or not isinstance(m, dict) or not isinstance(pol, dict):
+        return ""
+    pus = f"{m.get('gpus', '?')} GPUs + {m.get('cpus', '?')} CPUs"
+    return (f"{sc.get('name', '?')} on {m.get('name', '?')} ({pus}), "
+            f"{str(pol.get('name', '?')).replace('_', ' ')}")
+
+
+def _draw_rows(ax, tables: RunTables, iteration: int, runs: dict, window: tuple[float, float]
+               ) -> tuple[int, int, int]:
+    """Partition runs, copies and steals of ``iteration`` on ``ax``, its x axis
+    the ``window`` (seconds); returns (copies, of them for steals, steals)."""
+    pus = tables.pu_names
+    ms = 1e3  # milliseconds on the axis: iterations last 1-100 ms
+    span_ms = (window[1] - window[0]) * ms
     for p in range(len(pus)):
         sel = runs["pu"] == p
         bars = list(zip(runs["start_s"][sel] * ms, (runs["end_s"] - runs["start_s"])[sel] * ms,
@@ -110,39 +146,89 @@ def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None 
             ax.broken_barh(bars, (p - ROW / 2, ROW), facecolors=object_colours(runs["obj"][sel]),
                            edgecolor="white", linewidth=sep)
             for x, w, obj in object_spans(bars, runs["obj"][sel]):
-                if w >= LABELLED_BAR * makespan * ms:
-                    ax.text(x + w / 2, p, str(obj), ha="center", va="center", fontsize=6,
-                            clip_on=True)
+                inside = x < window[1] * ms and x + w > window[0] * ms
+                if inside and w >= LABELLED_BAR * span_ms:
+                    lo, hi = max(x, window[0] * ms), min(x + w, window[1] * ms)
+                    ax.text((lo + hi) / 2, p, str(obj), ha="center", va="center",
+                            fontsize=6, clip_on=True)
     tr = tables.transfers
     tsel = tr["iteration"] == iteration if len(tr.get("iteration", ())) else np.zeros(0, bool)
+    stolen = (tsel & (np.asarray(tr["stolen"]) == True)  # noqa: E712  (a bool column)
+              if tsel.size else tsel)
     for p in range(len(pus)):
-        sel = tsel & (tr["pu"] == p) if tsel.size else tsel
-        if sel.any():
-            bars = list(zip(tr["start_s"][sel] * ms, (tr["end_s"] - tr["start_s"])[sel] * ms,
-                            strict=True))
-            ax.broken_barh(bars, (p + ROW / 2, TRANSFER_BAND), facecolors="black",
-                           linewidth=0)
+        for which, colour in ((tsel & ~stolen, "black"), (stolen, STOLEN_COPY)):
+            sel = which & (tr["pu"] == p) if which.size else which
+            if sel.any():
+                bars = list(zip(tr["start_s"][sel] * ms,
+                                (tr["end_s"] - tr["start_s"])[sel] * ms, strict=True))
+                ax.broken_barh(bars, (p + ROW / 2, TRANSFER_BAND), facecolors=colour,
+                               linewidth=0)
     d = tables.decisions
     steal = (d["iteration"] == iteration) & (d["kind"] == "steal") if len(d["kind"]) else []
     n_steals = int(np.sum(steal))
     if n_steals:
-        ax.plot(d["time_s"][steal] * ms, d["pu"][steal] - ROW / 2 - 0.08, linestyle="none",
-                marker="v", markersize=5, color="crimson")
+        ax.plot(d["time_s"][steal] * ms, d["pu"][steal] - ROW / 2 - 0.1, linestyle="none",
+                marker="v", markersize=3, alpha=0.7, color="crimson")
     ax.set_yticks(range(len(pus)), pus)
     ax.set_ylim(len(pus) - 0.5 + TRANSFER_BAND, -0.7)
-    ax.set_xlim(0, makespan * ms * 1.01)
-    ax.set_xlabel("time since the start of the iteration (ms)")
-    n_tr = int(np.sum(tsel))
-    ax.set_title(title or f"iteration {iteration}: makespan {makespan * ms:.3f} ms, "
-                 f"{len(runs['pu'])} partition runs, {n_tr} transfers, {n_steals} steals")
-    ax.legend(handles=[Patch(color=object_colours(0), label="partition (colour and number: "
-                                                              "object)"),
-                       Patch(color="black", label="input transfer"),
-                       Line2D([], [], color="crimson", marker="v", linestyle="none",
-                              label="steal")],
-              loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=8,
-              frameon=False)
+    ax.set_xlim(window[0] * ms, window[1] * ms)
     ax.grid(axis="x", alpha=0.3)
+    return int(np.sum(tsel)), int(np.sum(stolen)), n_steals
+
+
+#: The colour of copies made for a stolen partition (the others are black).
+STOLEN_COPY = "darkorange"
+
+
+def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None = None,
+               zoom: bool | None = None):
+    """Draw the chart on ``ax`` (a new figure if None); returns the figure.
+
+    zoom (default: when drawing a figure of its own): a second panel, under
+    the whole iteration, of its :func:`zoom_window` -- with thousands of
+    partition runs the whole iteration shows where the PUs were busy, the
+    zoom which object ran where and what was stolen.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    runs = partition_runs(tables, iteration)
+    pus = tables.pu_names
+    zoom = ax is None if zoom is None else zoom
+    if ax is None:
+        height = 0.45 * len(pus) + 1.4
+        fig, axes = plt.subplots(2 if zoom else 1, 1, squeeze=False,
+                                 figsize=(11, height * (2 if zoom else 1) + 0.6))
+        ax, zax = axes[0][0], (axes[1][0] if zoom else None)
+    else:
+        fig, zax = ax.figure, None
+    makespan = float(tables.makespans_s()[iteration])
+    n_tr, n_stolen, n_steals = _draw_rows(ax, tables, iteration, runs,
+                                          (0.0, makespan * 1.01))
+    who = run_name(tables)
+    ax.set_title(title or (f"{who + chr(10) if who else ''}iteration {iteration}: makespan "
+                           f"{makespan * 1e3:.3f} ms, {len(runs['pu'])} partition runs, "
+                           f"{n_tr} transfers ({n_stolen} for steals), {n_steals} steals"),
+                 fontsize=9)
+    last = ax
+    if zax is not None:
+        lo, hi = zoom_window(tables, iteration)
+        ax.axvspan(lo * 1e3, hi * 1e3, color="royalblue", alpha=0.12, lw=0)
+        _draw_rows(zax, tables, iteration, runs, (lo, hi))
+        zax.set_title(f"zoom: {lo * 1e3:.2f}-{hi * 1e3:.2f} ms (shaded above), the "
+                      f"{ZOOM_SHARE:.0%} of the iteration with the most "
+                      f"{'steals' if n_steals else 'partition starts'}", fontsize=9)
+        last = zax
+    last.set_xlabel("time since the start of the iteration (ms)")
+    last.legend(handles=[Patch(color=object_colours(0), label="partition (colour and number: "
+                                                                "object)"),
+                         Patch(color="black", label="input transfer"),
+                         Patch(color=STOLEN_COPY, label="transfer for a stolen partition"),
+                         Line2D([], [], color="crimson", marker="v", linestyle="none",
+                                label="steal (thief's row)")],
+                loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=4, fontsize=8,
+                frameon=False)
     fig.tight_layout()
     return fig
 
