@@ -69,3 +69,38 @@ def test_link_bytes_in_megabytes(parts):
     fig = figures.plot_link_bytes({"run": {"pcie0:h2d": 2e6, "pcie1:d2h": 5e5}}, "t")
     assert [p.get_height() for p in fig.axes[0].patches] == [2.0, 0.5]
     assert "MB" in fig.axes[0].get_ylabel()
+
+
+def test_link_bytes_per_iteration_on_a_log_axis(parts):
+    fig = figures.plot_link_bytes({"run": {"pcie0:h2d": 2e6, "pcie1:d2h": 5e5}}, "t",
+                                  iterations=4, link_gpus={"pcie0": (0, 1)})
+    ax = fig.axes[0]
+    assert [p.get_height() for p in ax.patches] == [0.5, 0.125]
+    assert ax.get_yscale() == "log" and "mean of 4 iterations" in ax.get_title()
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["pcie0\n(GPUs 0-1)\nhost to GPU",
+                                                            "pcie1\nGPU to host"]
+
+
+def test_fig3_marks_the_papers_numbers_beside_the_curves(parts):
+    paper = {"no_collision": 7.0, "average": 5.3, "worst": (260.0, 0.5), "pairs": 60.0}
+    fig = figures.plot_speedup_per_iteration(parts["fig3"], "t", paper=paper)
+    ax, right = fig.axes
+    marks = {line.get_label(): line for line in ax.lines if line.get_label().startswith("paper")}
+    assert marks["paper, 8 GPUs without collisions: 7"].get_ydata()[0] == 7.0
+    assert marks["paper, 8 GPUs on average: 5.3"].get_ydata()[0] == 5.3
+    star = marks["paper, worst point: 50% efficiency at iteration 260"]
+    assert (star.get_xdata()[0], star.get_ydata()[0]) == (260.0, 4.0)  # 8 GPUs x 50 %
+    assert [ln.get_ydata()[0] for ln in right.lines] == [60.0]
+    assert ax.get_zorder() > right.get_zorder()  # the curves over the pairs' shading
+
+
+def test_fig5_stars_the_papers_bars_and_marks_the_sum_of_the_parts(parts):
+    fig = figures.plot_fig5(parts["fig5"], paper={"4c": 3.5, "4g": 22.0, "4g4c": 29.0})
+    ax = fig.axes[0]
+    labels, _ = figures.fig5_layout(parts["fig5"])
+    star = next(ln for ln in ax.lines if ln.get_label().startswith("paper"))
+    mix = labels.index("4g4c") + 0.2  # the priority-stealing bar of the pair
+    assert star.get_xdata().tolist() == pytest.approx([3, 7, mix])
+    assert star.get_ydata().tolist() == [3.5, 22.0, 29.0]
+    (total,) = [c for c in ax.collections if c.get_label().startswith("4c + 4g alone")]
+    assert total.get_segments()[0][:, 1].tolist() == pytest.approx([25.5, 25.5])  # 3.5 + 22

@@ -31,6 +31,15 @@ from simsched.experiments.summary import PartData, fig5_speedups, per_iteration_
 
 FORMATS = ("png", "svg")
 DPI = 130
+#: How the paper's own numbers are drawn beside ours: black, dashed or starred.
+PAPER = {"color": "black", "lw": 1.0}
+
+
+def published(key: str) -> float:
+    """The paper's value of ``key`` (:mod:`simsched.experiments.published`)."""
+    from simsched.experiments.published import VALUES
+
+    return next(v.value for v in VALUES if v.key == key)
 
 
 def _pyplot():
@@ -59,17 +68,36 @@ def save(fig, folder: Path, name: str, formats: Iterable[str] = FORMATS) -> list
 
 
 def plot_speedup_per_iteration(data: PartData, title: str, machine: str = FIG3_MACHINE,
-                               gpus: Iterable[int] = FIG3_GPUS, ax=None):
+                               gpus: Iterable[int] = FIG3_GPUS, ax=None,
+                               paper: dict[str, float] | None = None):
     """Fig 3: per-iteration speedup of each GPU count against one GPU, and the
-    colliding pairs (right axis).  Returns the figure."""
+    colliding pairs (right axis).  Returns the figure.
+
+    paper: the published 8-GPU numbers to mark, any of ``average`` (dotted
+    line), ``no_collision`` (dashed line), ``worst`` = (iteration,
+    efficiency) (a star at speedup 8 x efficiency) and ``pairs`` (a dotted
+    line on the pairs' axis).
+    """
     plt = _pyplot()
-    fig = ax.figure if ax is not None else plt.figure(figsize=(9, 4.8))
+    fig = ax.figure if ax is not None else plt.figure(figsize=(9, 5.6))
     ax = ax if ax is not None else fig.add_subplot()
     one = data.times(Point(machine, 1, 0, "work_stealing"))
     for g in gpus:
         sp = per_iteration_speedup(one, data.times(Point(machine, g, 0, "work_stealing")))
         ax.plot(np.arange(len(sp)), sp, lw=1.2, label=f"{g} GPU{'s' if g > 1 else ''} "
                 f"(mean {sp.mean():.2f})")
+    paper = paper or {}
+    top_gpus = max(gpus)
+    if "no_collision" in paper:
+        ax.axhline(paper["no_collision"], ls="--", **PAPER,
+                   label=f"paper, {top_gpus} GPUs without collisions: {paper['no_collision']:g}")
+    if "average" in paper:
+        ax.axhline(paper["average"], ls=":", **PAPER,
+                   label=f"paper, {top_gpus} GPUs on average: {paper['average']:g}")
+    if "worst" in paper:
+        it, eff = paper["worst"]
+        ax.plot([it], [top_gpus * eff], "*", color="black", ms=10, linestyle="none",
+                label=f"paper, worst point: {eff:.0%} efficiency at iteration {it:g}")
     ax.set_xlabel("iteration")
     ax.set_ylabel("speedup vs one GPU")
     ax.set_ylim(bottom=0)
@@ -77,8 +105,15 @@ def plot_speedup_per_iteration(data: PartData, title: str, machine: str = FIG3_M
     right = ax.twinx()
     right.fill_between(np.arange(len(data.pairs)), data.pairs, step="mid", color="grey",
                        alpha=0.25, label="colliding pairs")
+    if "pairs" in paper:
+        right.axhline(paper["pairs"], ls=":", color="dimgrey", lw=1.0,
+                      label=f"paper, colliding pairs at the peak: {paper['pairs']:g}")
     right.set_ylabel("colliding pairs")
-    right.set_ylim(bottom=0, top=max(1, int(np.max(data.pairs, initial=0))) * 2.2)
+    peak = max(int(np.max(data.pairs, initial=0)), int(paper.get("pairs", 0)))
+    right.set_ylim(bottom=0, top=max(1, peak) * 2.2)
+    # The curves over the pairs' shading, not under it (a twin axis draws on top).
+    ax.set_zorder(right.get_zorder() + 1)
+    ax.patch.set_visible(False)
     from matplotlib.ticker import MaxNLocator
 
     right.yaxis.set_major_locator(MaxNLocator(integer=True))  # a count
@@ -86,7 +121,7 @@ def plot_speedup_per_iteration(data: PartData, title: str, machine: str = FIG3_M
     l2, lab2 = right.get_legend_handles_labels()
     # Below the axes, where no curve runs.
     ax.legend(lines + l2, labels + lab2, loc="upper center", bbox_to_anchor=(0.5, -0.14),
-              fontsize=8, ncol=5, frameon=False)
+              fontsize=8, ncol=3, frameon=False)
     ax.set_title(title)
     fig.tight_layout()
     return fig
@@ -103,7 +138,9 @@ def plot_fig4b(small: PartData, large: PartData, machine: str = FOUR_GPU_MACHINE
         bars = ax.bar(np.arange(2) + (i - (len(FIG4B_POLICIES) - 1) / 2) * width, ms, width,
                       label=pol.replace("_", " "))
         ax.bar_label(bars, fmt="%.2f", fontsize=7)
-    ax.set_xticks(range(2), ["small blocks", "large blocks"])
+    ax.set_xticks(range(2), [f"{name} blocks" + (f" ({_sizes(d.particles)} particles)"
+                                                   if d.particles else "")
+                             for name, d in (("small", small), ("large", large))])
     ax.set_ylabel("mean time per iteration (ms)")
     ax.set_ylim(0, ax.get_ylim()[1] * 1.25)  # linear from zero; room for the legend
     ax.legend(fontsize=8, loc="upper center", ncol=len(FIG4B_POLICIES))
@@ -111,6 +148,11 @@ def plot_fig4b(small: PartData, large: PartData, machine: str = FOUR_GPU_MACHINE
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+def _sizes(particles: tuple[int, int]) -> str:
+    lo, hi = particles
+    return f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}"
 
 
 def fig5_layout(data: PartData, machine: str = FOUR_GPU_MACHINE
@@ -141,17 +183,39 @@ def fig5_layout(data: PartData, machine: str = FOUR_GPU_MACHINE
     return labels, series
 
 
-def plot_fig5(data: PartData, machine: str = FOUR_GPU_MACHINE, ax=None):
-    """Fig 5: speedup against one CPU core of every CPU/GPU combination."""
+def plot_fig5(data: PartData, machine: str = FOUR_GPU_MACHINE, ax=None,
+              paper: dict[str, float] | None = None):
+    """Fig 5: speedup against one CPU core of every CPU/GPU combination.
+
+    paper: the published speedups to star over their bars, any of ``4c``,
+    ``4g`` and ``4g4c`` (priority stealing); with ``4g4c`` a bar marks the
+    sum of the simulated 4 CPUs and 4 GPUs alone, which §6.3's cooperative
+    speedup exceeds.
+    """
     plt = _pyplot()
     labels, series = fig5_layout(data, machine)
     fig = ax.figure if ax is not None else plt.figure(figsize=(12, 4.8))
     ax = ax if ax is not None else fig.add_subplot()
     x = np.arange(len(labels))
     ax.bar(x, series["alone"], 0.7, color="tab:grey", label="CPUs or GPUs alone")
+    offset = {}
     for i, p in enumerate(FIG5_STEALING):
-        ax.bar(x + (i - 0.5) * 0.4, series[p], 0.4, label=f"GPUs + CPUs, {p.replace('_', ' ')}")
-    ax.set_xticks(x, labels, rotation=60, fontsize=8)
+        offset[p] = (i - 0.5) * 0.4
+        ax.bar(x + offset[p], series[p], 0.4, label=f"GPUs + CPUs, {p.replace('_', ' ')}")
+    paper = paper or {}
+    starred = [(labels.index(k), offset["priority_stealing"] if k == "4g4c" else 0.0, v)
+               for k, v in paper.items() if k in labels]
+    if starred:
+        ax.plot([i + dx for i, dx, _ in starred], [v for _, _, v in starred], "*",
+                color="black", ms=10, linestyle="none",
+                label="paper: " + ", ".join(f"{k} {v:g}" for k, v in paper.items()
+                                            if k in labels))
+    if "4g4c" in paper and {"4c", "4g", "4g4c"} <= set(labels):
+        total = series["alone"][labels.index("4c")] + series["alone"][labels.index("4g")]
+        i = labels.index("4g4c")
+        ax.hlines(total, i - 0.45, i + 0.45, color="black", ls="--", lw=1.2,
+                  label=f"4c + 4g alone, simulated: {total:.1f} (cooperative above it)")
+    ax.set_xticks(x, labels, fontsize=8)
     ax.set_xlabel("g: GPUs, c: CPU cores computing (plus one driver core per GPU)")
     ax.set_ylabel("speedup vs one CPU core")
     ax.legend(fontsize=8)
@@ -161,30 +225,56 @@ def plot_fig5(data: PartData, machine: str = FOUR_GPU_MACHINE, ax=None):
     return fig
 
 
-def plot_link_bytes(runs: dict[str, dict[str, float]], title: str, ax=None):
-    """Megabytes per link direction (``linkname:h2d``) for each run label."""
+def plot_link_bytes(runs: dict[str, dict[str, float]], title: str, ax=None, *,
+                    iterations: int = 1, colours: dict[str, str] | None = None,
+                    hatches: dict[str, str] | None = None,
+                    link_gpus: dict[str, tuple[int, ...]] | None = None):
+    """Megabytes per iteration over each link direction (``linkname:h2d``) for
+    each run label, on a log axis (a static partition's few MB beside
+    round-robin's thousands).  iterations: the runs' iteration count (the
+    bytes are over the whole run); colours, hatches: per run label;
+    link_gpus: the GPUs behind each link, for its label."""
     plt = _pyplot()
     fig = ax.figure if ax is not None else plt.figure(figsize=(10, 4.5))
     ax = ax if ax is not None else fig.add_subplot()
     links = sorted({k for v in runs.values() for k in v})
     width = 0.8 / max(1, len(runs))
     for i, (label, by_link) in enumerate(runs.items()):
-        ax.bar(np.arange(len(links)) + (i - (len(runs) - 1) / 2) * width,
-               [by_link.get(k, 0.0) / 1e6 for k in links], width, label=label)
-    ax.set_xticks(range(len(links)), links, rotation=30, fontsize=8, ha="right")
-    ax.set_ylabel("MB over the whole run")
-    # Below the link names, where it hides no bar.
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.32), ncol=2,
-              frameon=False)
-    ax.set_title(title)
+        mb = [by_link.get(k, 0.0) / 1e6 / max(1, iterations) for k in links]
+        bars = ax.bar(np.arange(len(links)) + (i - (len(runs) - 1) / 2) * width, mb, width,
+                      label=label, color=(colours or {}).get(label),
+                      hatch=(hatches or {}).get(label), edgecolor="white", linewidth=0.5)
+        ax.bar_label(bars, labels=[f"{v:.3g}" if v else "0" for v in mb], fontsize=7,
+                     rotation=90, padding=2)
+    ax.set_xticks(range(len(links)), [_link_label(k, link_gpus or {}) for k in links],
+                  fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylim(top=ax.get_ylim()[1] * 8)  # room for the value labels
+    ax.set_ylabel("MB per iteration (log)")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    ax.set_title(f"{title} (mean of {iterations} iterations)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     return fig
 
 
+def _link_label(channel: str, link_gpus: dict[str, tuple[int, ...]]) -> str:
+    link, _, way = channel.rpartition(":")
+    gpus = link_gpus.get(link)
+    behind = f"\n(GPUs {gpus[0]}-{gpus[-1]})" if gpus and len(gpus) > 1 else (
+        f"\n(GPU {gpus[0]})" if gpus else "")
+    return f"{link}{behind}\n" + {"h2d": "host to GPU", "d2h": "GPU to host"}.get(way, way)
+
+
 def _link_runs(data: PartData, points: list[Point]) -> dict[str, dict[str, float]]:
-    return {f"{p.gpus}g{p.cpus}c {p.policy}": data.link_bytes.get(p.key, {}) for p in points
+    return {_run_label(p): data.link_bytes.get(p.key, {}) for p in points
             if p.key in data.link_bytes}
+
+
+def _run_label(p: Point) -> str:
+    pus = " + ".join(x for x in (f"{p.gpus} GPU{'s' * (p.gpus > 1)}" if p.gpus else "",
+                                 f"{p.cpus} CPU{'s' * (p.cpus > 1)}" if p.cpus else "") if x)
+    return f"{pus}, {p.policy.replace('_', ' ')}"
 
 
 def draw_all(parts: dict[str, PartData], summary: dict | None, folder: str | Path, *,
@@ -195,12 +285,20 @@ def draw_all(parts: dict[str, PartData], summary: dict | None, folder: str | Pat
     folder = Path(folder)
     jobs = [
         ("fig3", lambda: plot_speedup_per_iteration(
-            parts["fig3"], "Fig 3: 64 FEM objects falling, speedup per iteration")),
+            parts["fig3"], "Fig 3: 64 FEM objects falling, speedup per iteration",
+            paper={"no_collision": published("fig3_gpu8_speedup_no_collision"),
+                   "average": published("fig3_gpu8_average_speedup"),
+                   "worst": (published("fig3_gpu8_worst_iteration"),
+                             published("fig3_gpu8_worst_efficiency")),
+                   "pairs": published("fig3_max_colliding_pairs")})),
         ("heterogeneous", lambda: plot_speedup_per_iteration(
             parts["heterogeneous"], "Heterogeneous objects (half FEM, half springs), speedup "
-            "per iteration")),
+            "per iteration",
+            paper={"average": published("heterogeneous_gpu8_average_speedup")})),
         ("fig4b", lambda: plot_fig4b(parts["fig4b-small"], parts["fig4b-large"])),
-        ("fig5", lambda: plot_fig5(parts["fig5"])),
+        ("fig5", lambda: plot_fig5(parts["fig5"], paper={
+            "4c": published("fig5_cpu4_speedup"), "4g": published("fig5_gpu4_speedup"),
+            "4g4c": published("fig5_gpu4_cpu4_priority_speedup")})),
         ("link-bytes", lambda: _draw_links(parts)),
     ]
     files: list[Path] = []
@@ -211,18 +309,41 @@ def draw_all(parts: dict[str, PartData], summary: dict | None, folder: str | Pat
 
 
 def _draw_links(parts: dict[str, PartData]):
+    from simsched.machine.profile import load_profile
+
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(16, 6.4))
+    fig, axes = plt.subplots(3, 1, figsize=(11, 12))
     m4 = FOUR_GPU_MACHINE
-    plot_link_bytes(_link_runs(parts["fig3"], [Point(FIG3_MACHINE, g, 0, "work_stealing")
-                                               for g in FIG3_GPUS]),
-                    "Fig 3 scene, work stealing", ax=axes[0])
-    both = {f"{size} {k}": v for size in ("small", "large")
-            for k, v in _link_runs(parts[f"fig4b-{size}"],
-                                   [Point(m4, 4, 0, p) for p in FIG4B_POLICIES]).items()}
-    plot_link_bytes(both, "Fig 4b, 4 GPUs", ax=axes[1])
-    plot_link_bytes(_link_runs(parts["fig5"], [Point(m4, 4, 4, p) for p in FIG5_STEALING]),
-                    "Fig 5, 4 GPUs + 4 CPUs", ax=axes[2])
+    behind = {m: {lk.name: lk.gpus for lk in load_profile(m).links}
+              for m in (FIG3_MACHINE, m4)}
+    cycle = [f"C{i}" for i in range(10)]
+
+    def its(data: PartData) -> int:
+        return len(next(iter(data.makespans.values()), ()))
+
+    fig3 = _link_runs(parts["fig3"], [Point(FIG3_MACHINE, g, 0, "work_stealing")
+                                      for g in FIG3_GPUS])
+    plot_link_bytes(fig3, "Fig 3 scene, work stealing", ax=axes[0], iterations=its(parts["fig3"]),
+                    link_gpus=behind[FIG3_MACHINE])
+    # Fig 4b: each policy in its colour of fig4b, the large blocks hatched
+    both, colours, hatches = {}, {}, {}
+    for size in ("small", "large"):
+        for i, pol in enumerate(FIG4B_POLICIES):
+            pt = Point(m4, 4, 0, pol)
+            if pt.key in parts[f"fig4b-{size}"].link_bytes:
+                label = f"{size} blocks, {pol.replace('_', ' ')}"
+                both[label] = parts[f"fig4b-{size}"].link_bytes[pt.key]
+                colours[label], hatches[label] = cycle[i], ("//" if size == "large" else None)
+    plot_link_bytes(both, "Fig 4b, 4 GPUs", ax=axes[1], iterations=its(parts["fig4b-small"]),
+                    colours=colours, hatches=hatches, link_gpus=behind[m4])
+    fig5, colours5 = {}, {}
+    for i, pol in enumerate(FIG5_STEALING):  # the colours of fig5's mixes
+        pt = Point(m4, 4, 4, pol)
+        if pt.key in parts["fig5"].link_bytes:
+            fig5[_run_label(pt)], colours5[_run_label(pt)] = parts["fig5"].link_bytes[pt.key], \
+                cycle[i]
+    plot_link_bytes(fig5, "Fig 5, 4 GPUs + 4 CPUs", ax=axes[2], iterations=its(parts["fig5"]),
+                    colours=colours5, link_gpus=behind[m4])
     fig.tight_layout()
     return fig
 

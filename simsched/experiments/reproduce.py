@@ -249,7 +249,10 @@ def part_data(planned: PlannedPart, folder: Path, cache: str | Path | None = Non
     by_seed = {s: {k: v[s] for k, v in runs.items()} for s in seeds}
     trace, _ = obtain_trace(planned.scenario, cache)
     pairs = np.asarray(trace.arrays["step_pairs"][:planned.scenario.time.steps])
-    return PartData(makespans, pairs, links, contact_coarseness(trace.meta), by_seed)
+    sizes = np.asarray(trace.arrays["object_particles"])
+    particles = (int(sizes.min()), int(sizes.max())) if len(sizes) else None
+    return PartData(makespans, pairs, links, contact_coarseness(trace.meta), by_seed,
+                    particles)
 
 
 def gantt_run(planned: PlannedPart, point: Point, iteration: int, out: Path,

@@ -55,7 +55,8 @@ class PartData:
     apart or more; ``simsched.workload.record.coarse_surfaces``), if recorded.
     by_seed: with several executions per point, seed -> point key ->
     (iterations,) seconds of that execution; ``makespans`` is then their
-    mean, iteration by iteration.
+    mean, iteration by iteration.  particles: the (fewest, most) particles
+    of the scene's objects, if known (figure labels).
     """
 
     makespans: dict[str, np.ndarray]
@@ -63,10 +64,12 @@ class PartData:
     link_bytes: dict[str, dict[str, float]] = field(default_factory=dict)
     coarse: dict | None = None
     by_seed: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    particles: tuple[int, int] | None = None
 
     def execution(self, seed: int) -> PartData:
         """The part as that one execution gave it."""
-        return PartData(self.by_seed[seed], self.pairs, {}, self.coarse)
+        return PartData(self.by_seed[seed], self.pairs, {}, self.coarse,
+                        particles=self.particles)
 
     def times(self, point: Point) -> np.ndarray:
         try:
