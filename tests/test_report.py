@@ -22,13 +22,16 @@ def test_value_rows_show_sign_percentage_and_goal():
     assert rows["heterogeneous_gpu8_average_speedup"] == (
         "| `heterogeneous_gpu8_average_speedup` | heterogeneous | 4.4 | 4 | -9.1% | "
         "yes (within ±10%) |")
-    # an "at least" value: 25 % against at least 50 %
+    # an "at least" efficiency: 25 % against at least 50 %, 25 points under
     assert rows["fig3_gpu8_worst_efficiency"] == (
-        "| `fig3_gpu8_worst_efficiency` | fig3 | 50% | 25% | -50.0% | no (≥ published) |")
+        "| `fig3_gpu8_worst_efficiency` | fig3 | 50.0% | 25.0% | -25.0 points | "
+        "no (≥ published) |")
     assert rows["fig3_cpu1_time"] == (
         "| `fig3_cpu1_time` | fig3 | 3.8 s | 3.8 s | +0.0% | yes (within ±10%) |")
+    # an iteration index: how many iterations off, and the goal's relative error
     assert rows["fig3_gpu8_worst_iteration"] == (
-        "| `fig3_gpu8_worst_iteration` | fig3 | 260 | 2 | -99.2% | no (within ±10%) |")
+        "| `fig3_gpu8_worst_iteration` | fig3 | 260 | 2 | -258 iterations (-99.2%) | "
+        "no (within ±10%) |")
 
 
 def test_claim_rows_say_whether_each_claim_holds():

@@ -83,7 +83,20 @@ def test_report_says_the_whatif_runs_were_not_made(reproduced):
     section = text.split("## What if")[1].split("## ")[0]
     assert reproduced.summary["config"]["whatif"] is False
     assert "Not run: `simsched reproduce --whatif`" in section
-    assert "h100" not in section.split("for reference:")[1]
+    # every run of the paper's parts, each against its part's named reference; no what-if run
+    runs = text.split("## Every run")[1].split("## Where the time went")[0]
+    assert "### fig3 (reference: `" in runs and "h100" not in runs
+
+
+def test_report_says_what_ran_and_what_each_figure_shows(reproduced):
+    text = (reproduced.out / "report.md").read_text()
+    cfg = reproduced.summary["config"]["scenarios"]["fig3"]
+    assert (f"| fig3 | `falling-objects.toml` | {cfg['steps']} | {cfg['scale']} | "
+            f"{cfg['seed']} | {cfg['runs']} |") in text
+    assert "Each point ran once, with its scenario's seed" in text
+    figures = text.split("## Figures")[1].split("## What if")[0]
+    assert figures.count("![") == figures.count("\n*") >= 5  # a caption under every figure
+    assert "docs/reproduce.md" in text.split("## Where the simulation disagrees")[1]
 
 
 def test_rerun_resumes_every_sweep(reproduced):

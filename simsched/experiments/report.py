@@ -22,7 +22,7 @@ def _num(v: Any, unit: str = "") -> str:
     if unit == "s":
         return f"{v:.4g} s"
     if unit == "fraction":
-        return f"{v:.0%}"
+        return f"{v:.1%}"
     if unit in ("pairs", "iteration"):
         return f"{v:.0f}"
     return f"{v:.3g}"
@@ -34,15 +34,27 @@ def _pct(rel: float) -> str:
     return f"{rel:+.1%}"
 
 
+def _error(v: dict[str, Any]) -> str:
+    """The value's distance from the paper's: relative, except where a ratio
+    says little -- an efficiency bound (in points) and an iteration index."""
+    if v["relative_error"] is None or v["simulated"] is None:
+        return "–"
+    if v["unit"] == "fraction":
+        return f"{(v['simulated'] - v['published']) * 100:+.1f} points"
+    if v["unit"] == "iteration":
+        return f"{v['simulated'] - v['published']:+.0f} iterations ({_pct(v['relative_error'])})"
+    return _pct(v["relative_error"])
+
+
 def values_table(summary: dict[str, Any]) -> list[str]:
     """Markdown rows: one per published value."""
     n = summary.get("config", {}).get("executions", 1)
     spread = n > 1
-    rows = ["| value | experiment | published | simulated | relative error | goal met |"
+    rows = ["| value | experiment | published | simulated | error | goal met |"
             + (f" each of the {n} executions alone: range |" if spread else ""),
             "|---|---|---|---|---|---|" + ("---|" if spread else "")]
     for key, v in summary["values"].items():
-        rel = "–" if v["relative_error"] is None else _pct(v["relative_error"])
+        rel = _error(v)
         goal = ("≥ published" if v["kind"] == "at_least"
                 else f"within ±{summary.get('tolerance', 0.1):.0%}")
         row = (f"| `{key}` | {v['experiment']} | {_num(v['published'], v['unit'])} | "
@@ -70,7 +82,7 @@ def _short_numbers(numbers: dict[str, Any]) -> str:
     parts = []
     for k, v in numbers.items():
         if isinstance(v, dict):
-            inner = ", ".join(f"{ik}: {_fmt(iv)}" for ik, iv in v.items()
+            inner = ", ".join(f"{ik}: {_fmt(iv, k)}" for ik, iv in v.items()
                               if not isinstance(iv, dict))
             if inner:
                 parts.append(f"{k}: {inner}")
@@ -79,13 +91,15 @@ def _short_numbers(numbers: dict[str, Any]) -> str:
         elif isinstance(v, list):
             parts.append(f"{k}: {', '.join(map(str, v)) or 'none'}")
         else:
-            parts.append(f"{k}: {_fmt(v)}")
+            parts.append(f"{k}: {_fmt(v, k)}")
     return "; ".join(parts)
 
 
-def _fmt(v: Any) -> str:
+def _fmt(v: Any, key: str = "") -> str:
+    """A claim's number: seconds (a key ending in ``_s``) in milliseconds,
+    anything else to three significant figures."""
     if isinstance(v, float):
-        return f"{v * 1e3:.3f} ms" if v < 1 and v > 0 and abs(v) < 0.5 else f"{v:.3g}"
+        return f"{v * 1e3:.3f} ms" if key.endswith("_s") else f"{v:.3g}"
     return str(v)
 
 
@@ -123,10 +137,14 @@ def disagreements(summary: dict[str, Any]) -> list[str]:
 
 
 def whatif_tables(summary: dict[str, Any]) -> list[str]:
+    """Per part, every run with its mean time and its speedup against the
+    part's reference run (the ratio of their mean times)."""
     lines = []
     for part, entry in summary.get("whatif", {}).items():
-        lines += [f"### {part}", "", "| run | mean time per iteration | speedup vs reference |",
-                  "|---|---|---|"]
+        ref = entry.get("reference")
+        lines += [f"### {part}" + (f" (reference: `{ref}`)" if ref else ""), "",
+                  "| run | mean time per iteration | speedup vs reference (ratio of mean "
+                  "times) |", "|---|---|---|"]
         for key, row in entry["runs"].items():
             sp = row.get("speedup")
             lines.append(f"| `{key}` | {row['mean_time_s'] * 1e3:.3f} ms | "
@@ -142,35 +160,94 @@ def whatif_tables(summary: dict[str, Any]) -> list[str]:
 
 
 def whatif_section(summary: dict[str, Any]) -> list[str]:
-    """The what-if runs' tables, or why there are none (``config.whatif`` false)."""
+    """What the what-if runs are, or why there are none (``config.whatif`` false)."""
     if summary.get("config", {}).get("whatif", True):
-        return ["The same runs on `h100-sxm-dgx-2023`, and HEFT, dmda and heteroprio beside "
-                "the paper's policies (speedup against each part's reference run on the same "
-                "machine).", "", *whatif_tables(summary)]
+        return ["The run tables below include the same runs on `h100-sxm-dgx-2023` (against "
+                "the reference run on that machine), and HEFT, dmda and heteroprio beside the "
+                "paper's policies.", ""]
     return ["Not run: `simsched reproduce --whatif` adds the same runs on "
             "`h100-sxm-dgx-2023` and HEFT, dmda and heteroprio beside the paper's policies "
             "(off by default at full size, where they cost more than the paper's experiments; "
-            "`docs/reproduce.md`).  The paper's runs of each part, for reference:", "",
-            *whatif_tables(summary)]
+            f"{DOCS}).", ""]
+
+
+#: What each figure shows, under it in the report.
+CAPTIONS = {
+    "fig3": "The paper's Fig 3: the 8-GPU, 4-GPU and 2-GPU speedup of each iteration against "
+            "one GPU, and the colliding pairs (grey, right axis); black: §6.1's numbers.",
+    "heterogeneous": "§6.1's heterogeneous scene (half FEM, half mass-spring objects of "
+                     "100-3k particles), as Fig 3; black: its published average.",
+    "fig4b": "The paper's Fig 4b: mean time per iteration of the four policies on 4 GPUs "
+             "(§6.2 publishes the ranking, not the times).",
+    "fig5": "The paper's Fig 5: speedup against one CPU core of CPUs alone, GPUs alone and "
+            "every mix under both stealing policies; stars: §6.3's numbers; dashed: the sum "
+            "of 4 CPUs and 4 GPUs alone, which a cooperative speedup exceeds.",
+    "link-bytes": "Bytes per iteration over each PCIe link direction (log axis): what the "
+                  "stealing and the partitions cost in copies.",
+}
+
+
+def _caption(stem: str, summary: dict[str, Any]) -> str:
+    if stem.startswith("gantt-"):
+        return (f"Gantt chart of iteration {stem[6:]} of the 8-GPU Fig 3 run, its least "
+                "efficient (`gantt/` holds that run's records): the whole iteration, and a "
+                "zoom on its twelfth with the most steals.")
+    return CAPTIONS.get(stem, "")
+
+
+def sizes_lines(summary: dict[str, Any]) -> list[str]:
+    """What ran: per part, its scenario, steps, scale and runs; the executions."""
+    cfg = summary.get("config", {})
+    n = cfg.get("executions", 1)
+    lines = ["| part | scenario | steps | scale | seed | runs |", "|---|---|---|---|---|---|"]
+    for name, sc in cfg.get("scenarios", {}).items():
+        lines.append(f"| {name} | `{Path(str(sc.get('file', '?'))).name}` | "
+                     f"{sc.get('steps', '?')} | {sc.get('scale', '?')} | {sc.get('seed', '?')} | "
+                     f"{sc.get('runs', '?')} |")
+    once = ("Each point ran once, with its scenario's seed" if n == 1 else
+            f"Each point ran {n} times (its scenario's seed and the next {n - 1}), every value "
+            "read from the mean over them, iteration by iteration")
+    return [*lines, "", f"{once}; the paper's numbers are means of 100 executions (§6).  "
+            "CPU calibration "
+            f"`{Path(str(cfg.get('calibration', ''))).name}`; one profile per paper machine, "
+            "one global CPU speed factor, no per-figure adjustment.", "",
+            "How the values are read: the *average speedup* is the mean over the iterations "
+            "of T(1 GPU)[i] / T(8 GPUs)[i]; *without collisions*, the same over the steps "
+            "whose trace has no interacting pair; the *worst efficiency*, the lowest "
+            "T(1 GPU)[i] / (8 T(8 GPUs)[i]); a *time per iteration*, the mean makespan; a "
+            "Fig 5 speedup, the mean time on one CPU core over the mix's.  The run tables "
+            "below give each run's ratio of mean times instead, which weighs the slow "
+            "iterations more (8 GPUs of Fig 3: the two differ).", ""]
+
+
+def docs_link(folder: Path) -> str:
+    """docs/reproduce.md as a link from ``folder`` where this checkout has
+    the docs (an installed package has none: then the name alone)."""
+    docs = Path(__file__).resolve().parents[2] / DOCS
+    if not docs.is_file():
+        return f"`{DOCS}` (in the simsched repository)"
+    return f"[{DOCS}]({Path(os.path.relpath(docs, folder.resolve())).as_posix()})"
 
 
 def render(summary: dict[str, Any], figures: list[Path], folder: Path) -> str:
     """The report text; figure links relative to ``folder``."""
-    cfg = summary.get("config", {})
     pngs = [f for f in figures if f.suffix == ".png"]
     lines = ["# simsched: reproduction of Hermann et al., Euro-Par 2010, §6", "",
-             f"Scale {cfg.get('scale') or 'as in the scenario files'}, steps "
-             f"{cfg.get('steps_cap') or 'as in the scenario files'}, CPU calibration "
-             f"`{Path(str(cfg.get('calibration', ''))).name}`; one profile per paper machine, "
-             "one global CPU speed factor, no per-figure adjustment.", "",
+             *sizes_lines(summary),
              "## Published vs simulated", "", *values_table(summary), "",
              "## Qualitative claims", "", *claims_table(summary), "",
-             "## Where the simulation disagrees", "", *disagreements(summary), "",
+             "## Where the simulation disagrees", "",
+             f"Why, from the model: {docs_link(folder)}, *Why the simulation disagrees*.", "",
+             *disagreements(summary), "",
              "## Figures", ""]
     for f in pngs:
         lines += [f"![{f.stem}]({os.path.relpath(f, folder)})", ""]
+        caption = _caption(f.stem, summary)
+        if caption:
+            lines += [f"*{caption}*", ""]
     lines += ["## What if: the H100 machine and the comparison policies", "",
               *whatif_section(summary),
+              "## Every run", "", *whatif_tables(summary),
               "## Where the time went", "",
               "`sweep.<part>.done_at` is when that part's last point was written, in seconds "
               "from the start of the call that swept it: the parts share one pool of workers, "

@@ -487,5 +487,6 @@ def _config(sizes: Sizes, planned: list[PlannedPart], jobs: int,
             "scenarios": {pp.part.name: {"file": pp.scenario.source,
                                          "steps": pp.scenario.time.steps,
                                          "scale": pp.scenario.scale,
+                                         "seed": pp.scenario.seed,
                                          "runs": len(pp.runs)} for pp in planned},
             "physics_wall_s": {k: round(v, 1) for k, v in physics.items()}}

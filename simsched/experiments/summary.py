@@ -291,7 +291,8 @@ def whatif_summary(parts: dict[str, PartData], definitions) -> dict[str, Any]:
         data = parts.get(part.name)
         if data is None:
             continue
-        entry: dict[str, Any] = {"runs": run_table(data, part.reference, part.all_points)}
+        entry: dict[str, Any] = {"reference": part.reference.key,
+                                 "runs": run_table(data, part.reference, part.all_points)}
         if part.experiment in ("fig3", "heterogeneous"):
             try:
                 entry["whatif_machine_fig3_metrics"] = fig3_metrics(data, WHATIF_MACHINE)
