@@ -15,11 +15,13 @@ from pathlib import Path
 
 
 def bundled_dir(name: str) -> Path:
-    """The first of these that exists (else the last): ``./<name>`` (running
-    from a checkout); the checkout the package was imported from (an editable
-    install: the folder above it holds ``pyproject.toml``); the data files of
-    this environment's install, then of a ``--user`` install."""
-    candidates = [Path.cwd() / name]
+    """The first of these that exists (else the last): the checkout the
+    package was imported from (an editable install, or running from the
+    checkout: the folder above it holds ``pyproject.toml``); the data files
+    of this environment's install, then of a ``--user`` install; last
+    ``./<name>``.  A ``models/`` or ``scenarios/`` folder of the user's own in
+    the working directory never hides the bundled ones."""
+    candidates = []
     top = Path(__file__).resolve().parents[1]
     if (top / "pyproject.toml").is_file():
         candidates.append(top / name)
@@ -29,4 +31,5 @@ def bundled_dir(name: str) -> Path:
     except KeyError:  # no user scheme on this platform
         pass
     candidates += [Path(p) / "share" / "simsched" / name for p in dict.fromkeys(prefixes)]
+    candidates.append(Path.cwd() / name)
     return next((c for c in candidates if c.is_dir()), candidates[-1])

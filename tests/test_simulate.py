@@ -315,6 +315,34 @@ def test_written_folder_is_the_text_a_sweep_worker_sends(tiny, tmp_path):
     assert not (tmp_path / "run.partial").exists()
 
 
+def test_a_calibration_refitted_in_the_same_process_gives_its_own_times(tiny, tmp_path):
+    # plans are shared between runs of one plan family: the family must be the
+    # calibration's content, not its file name
+    repo = Path(__file__).resolve().parents[1]
+    doc = json.loads((repo / "models" / "calibration" / "default.json").read_text())
+    cal = tmp_path / "mine.json"
+    cal.write_text(json.dumps(doc))
+    cfg = RunConfig(str(tiny), gpus=0, cpus=1, calibration=str(cal))
+    before = simulate(cfg).result.makespans_s
+    for entry in doc["kinds"].values():  # every CPU kernel twice as slow
+        model = entry["model"]
+        for c in ("a_s", "b_s", "c_s"):
+            if c in model:
+                model[c] *= 2
+        if "seconds" in model:
+            model["seconds"] = [2 * x for x in model["seconds"]]
+    cal.write_text(json.dumps(doc))
+    assert simulate(cfg).result.makespans_s == pytest.approx(2 * before)
+
+
+def test_a_models_folder_in_the_working_directory_hides_nothing(tiny, tmp_path, monkeypatch):
+    (tmp_path / "own" / "models").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path / "own")
+    run = resolve(RunConfig(str(tiny)))
+    assert run.machine_name == "gtx295-quad-nehalem-2010"
+    assert Path(run.cpu_model.source).parent.parent.parent != tmp_path / "own"
+
+
 def test_select_iterations():
     assert select_iterations("all", 3) == [0, 1, 2]
     assert select_iterations("none", 3) == []

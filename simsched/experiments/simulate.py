@@ -274,8 +274,12 @@ def plan_family(run: ResolvedRun) -> tuple:
 def _family(profile: MachineProfile, cpu_model: CpuModel) -> tuple:
     # The cost key names the calibration by object identity; runs resolved
     # (or unpickled) separately hold equal calibrations in distinct objects,
-    # so the calibration's source stands in for it.
-    key = tuple(cpu_model.source if isinstance(v, int) and v == id(cpu_model) else v
+    # so the calibration's content stands in for it (not its file name: a
+    # file refitted, or a model edited in memory, in the same process, is
+    # another calibration).
+    content = hashlib.sha256(repr((sorted(cpu_model.fits.items()),
+                                   sorted(cpu_model.machine.items()))).encode()).hexdigest()
+    key = tuple(content if isinstance(v, int) and v == id(cpu_model) else v
                 for v in TaskCosts(profile, cpu_model).key)
     return (*key, profile.n_cpu_workers > 0, profile.n_gpus > 0)
 
