@@ -191,7 +191,7 @@ def test_peer_to_peer_needs_a_gpu(tmp_path):
 
 def test_installed_data_files_are_found_from_any_folder(tmp_path, monkeypatch):
     # A wheel puts models/ and scenarios/ under <prefix>/share/simsched/; with
-    # no ./models here and none beside the package, that is where they are.
+    # none beside the package, that is where they are, whatever the folder.
     import simsched.bundled as bundled
     from simsched.cli.list import scenarios_dir
     from simsched.machine.profile import models_dir
@@ -209,5 +209,7 @@ def test_installed_data_files_are_found_from_any_folder(tmp_path, monkeypatch):
     assert models_dir() == prefix / "share" / "simsched" / "models"
     assert scenarios_dir() == prefix / "share" / "simsched" / "scenarios"
     assert list_profiles() == ["m"]
-    (work / "models").mkdir()  # a checkout's own folder comes first
+    (work / "models").mkdir()  # a folder of the user's own hides nothing
+    assert models_dir() == prefix / "share" / "simsched" / "models"
+    monkeypatch.setenv("SIMSCHED_MODELS", str(work / "models"))  # unless asked for
     assert models_dir() == work / "models"

@@ -15,8 +15,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def scenarios_dir() -> Path:
-    """``./scenarios`` when it exists (running from a checkout), else the
-    bundled one (:func:`simsched.bundled.bundled_dir`)."""
+    """The bundled scenarios (:func:`simsched.bundled.bundled_dir`)."""
     from simsched.bundled import bundled_dir
 
     return bundled_dir("scenarios")

@@ -420,8 +420,9 @@ def _link(source: str, i: int, raw: Any) -> LinkSpec:
 def models_dir() -> Path:
     """The folder holding hardware profiles and calibrations.
 
-    ``$SIMSCHED_MODELS`` if set, else ``./models`` when it exists (running from
-    a checkout), else the bundled one (:func:`simsched.bundled.bundled_dir`).
+    ``$SIMSCHED_MODELS`` if set, else the bundled one
+    (:func:`simsched.bundled.bundled_dir`: a working directory's own
+    ``models/`` never hides it).
     """
     from simsched.bundled import bundled_dir
 
