@@ -343,6 +343,19 @@ def test_a_models_folder_in_the_working_directory_hides_nothing(tiny, tmp_path, 
     assert Path(run.cpu_model.source).parent.parent.parent != tmp_path / "own"
 
 
+def test_a_loaded_scenario_and_given_graphs_still_take_the_runs_steps(tiny, tmp_path):
+    from simsched.experiments.simulate import execute, obtain_trace, trace_graphs
+
+    run = resolve(RunConfig(str(tiny), gpus=1, steps=2), scenario=load_scenario(tiny))
+    assert run.steps == 2  # the loaded scenario has 4
+    trace, _ = obtain_trace(load_scenario(tiny))
+    graphs = trace_graphs(trace)  # every step of the trace
+    assert len(graphs) == 4
+    assert len(execute(run, trace, graphs).iterations) == 2
+    with pytest.raises(ConfigError, match="1 graphs given for a run of 2 steps"):
+        execute(run, trace, graphs[:1])
+
+
 def test_select_iterations():
     assert select_iterations("all", 3) == [0, 1, 2]
     assert select_iterations("none", 3) == []

@@ -92,7 +92,9 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
     for flag, value in (("--machine", cfg.machine), ("--policy", cfg.policy)):
         if value is not None and not str(value).strip():
             raise ConfigError(flag, None, "is empty; leave it out for the default")
-    sc = scenario or load_scenario(cfg.scenario, scale=cfg.scale, steps=cfg.steps)
+    # A scenario given already loaded still takes the run's --scale and --steps.
+    sc = (scenario.with_overrides(scale=cfg.scale, steps=cfg.steps) if scenario is not None
+          else load_scenario(cfg.scenario, scale=cfg.scale, steps=cfg.steps))
     exp = experiment_defaults(sc)
     machine = cfg.machine or _beside(sc, exp.get("machine")) or DEFAULT_MACHINE
     try:

@@ -242,7 +242,7 @@ def execute(run: ResolvedRun, trace: Trace, graphs: list | None = None, *,
     :data:`SHARE_PLANS_MAX_TASKS` tasks in its distinct graphs, so that the
     cache stays within a few hundred MB).
     """
-    graphs = graphs if graphs is not None else trace_graphs(trace, run.steps)
+    graphs = _first_steps(graphs, trace, run.steps)
     distinct = {id(g): g for g in graphs}
     if share_plans is None:
         share_plans = sum(g.n_tasks for g in distinct.values()) <= SHARE_PLANS_MAX_TASKS
@@ -261,6 +261,17 @@ def execute(run: ResolvedRun, trace: Trace, graphs: list | None = None, *,
             engine.run_iteration(graph, step)
             settle()
     return RunResult(engine.results, engine.log, policy.name, run.profile.name)
+
+
+def _first_steps(graphs: list | None, trace: Trace, steps: int) -> list:
+    """The graphs of the run's first ``steps`` steps: those given (a trace's
+    whole list may be longer), else built from the trace."""
+    if graphs is None:
+        return trace_graphs(trace, steps)
+    if len(graphs) < steps:
+        raise ConfigError("graphs", None, f"{len(graphs)} graphs given for a run of {steps} "
+                          "steps")
+    return list(graphs[:steps])
 
 
 def plan_family(run: ResolvedRun) -> tuple:
@@ -383,7 +394,7 @@ def execute_group(runs: list[ResolvedRun], trace: Trace, graphs: list | None = N
         raise ConfigError("execute_group", "steps", f"runs of one group must have one step "
                           f"count, got {sorted(steps)}")
     t0 = time.perf_counter()
-    graphs = graphs if graphs is not None else trace_graphs(trace, runs[0].steps)
+    graphs = _first_steps(graphs, trace, runs[0].steps)
     graphs_s = time.perf_counter() - t0
     uses: dict[int, int] = {}
     for g in graphs:
