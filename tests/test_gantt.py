@@ -119,6 +119,19 @@ def test_the_chart_names_the_run_and_zooms_in_a_second_panel(run_dir):
     assert plot_gantt(load_run(run_dir), 1, zoom=False).axes[1:] == []
 
 
+def test_drawing_files_from_a_notebook_keeps_its_backend(run_dir, tmp_path, monkeypatch):
+    import sys
+    import types
+
+    monkeypatch.setitem(sys.modules, "ipykernel", types.ModuleType("ipykernel"))
+    matplotlib.use("svg")  # stands for the kernel's inline backend
+    try:
+        save_gantt(run_dir, 0, tmp_path / "g")
+        assert matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use("Agg")
+
+
 def test_bad_iteration(run_dir):
     with pytest.raises(ConfigError, match="out of range"):
         save_gantt(run_dir, 5)

@@ -43,15 +43,9 @@ def published(key: str) -> float:
 
 
 def _pyplot():
-    import sys
+    from simsched.plotting import pyplot
 
-    import matplotlib
-
-    if "ipykernel" not in sys.modules:  # files only, unless a notebook shows them inline
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def save(fig, folder: Path, name: str, formats: Iterable[str] = FORMATS) -> list[Path]:

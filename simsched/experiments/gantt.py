@@ -189,10 +189,12 @@ def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None 
     partition runs the whole iteration shows where the PUs were busy, the
     zoom which object ran where and what was stolen.
     """
-    import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
+    from simsched.plotting import pyplot
+
+    plt = pyplot()
     runs = partition_runs(tables, iteration)
     pus = tables.pu_names
     zoom = ax is None if zoom is None else zoom
@@ -238,11 +240,9 @@ def save_gantt(run: str | Path | RunTables, iteration: int, out: str | Path | No
     """Write the chart as ``<out>.png`` and ``<out>.svg`` (default
     ``<run>/gantt-<iteration>``; an ``out`` ending in one of ``formats`` names
     the same pair); returns the files."""
-    import matplotlib
+    from simsched.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     tables = run if isinstance(run, RunTables) else load_run(run)
     n = len(tables.makespans_s())
     if not -n <= iteration < n:

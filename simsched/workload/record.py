@@ -221,11 +221,9 @@ def _progress(scenario: Scenario, enabled: bool):
 
 def plot_trace(folder: Path) -> Path:
     """Interacting pairs and CG iterations per step, as ``<folder>/pairs-and-iterations.png``."""
-    import matplotlib
+    from simsched.plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     trace = load_trace(folder)
     steps = np.arange(trace.n_steps)
     total, peak = trace.iterations_per_step()
