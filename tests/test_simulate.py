@@ -356,6 +356,13 @@ def test_a_loaded_scenario_and_given_graphs_still_take_the_runs_steps(tiny, tmp_
         execute(run, trace, graphs[:1])
 
 
+def test_numpy_integers_are_integers(tiny):
+    run = resolve(RunConfig(str(tiny), gpus=np.int64(2), cpus=np.int32(0), seed=np.int64(3),
+                            steps=np.int64(2)))
+    assert (run.gpus, run.cpus, run.seed, run.steps) == (2, 0, 3, 2)
+    assert all(type(v) is int for v in (run.gpus, run.cpus, run.seed, run.steps))
+
+
 def test_select_iterations():
     assert select_iterations("all", 3) == [0, 1, 2]
     assert select_iterations("none", 3) == []

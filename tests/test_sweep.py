@@ -439,6 +439,22 @@ def test_points_are_named_by_the_profiles_name_and_two_profiles_of_one_name_refu
                    machines=[str(mine), str(other)])
 
 
+def test_plan_takes_what_python_callers_pass_and_names_a_slip(tiny):
+    plan = plan_sweep(str(tiny), gpus=np.arange(2, 4), cpus=[np.int64(0)],
+                      policies=["static_given"], machines=[MACHINE],
+                      options={"mapping": {o: o % 2 for o in range(4)}})
+    keys = [p.key for p, _ in plan]
+    assert [r.gpus for _, r in plan] == [2, 3] and all(type(r.gpus) is int for _, r in plan)
+    # a table's value enters the key, which names a folder, as a digest
+    assert all(len(k) < 90 and "{" not in k and "+mapping=dict-" in k for k in keys)
+    for kwargs, match in ((dict(policies="work_stealing"), "--policy: expects a list of values, "
+                                                            "got 'work_stealing'"),
+                          (dict(gpus=2), "--gpus: expects a list of values, got 2")):
+        args = dict(gpus=[1], cpus=[0], policies=["work_stealing"], machines=[MACHINE]) | kwargs
+        with pytest.raises(ConfigError, match=match):
+            plan_sweep(str(tiny), **args)
+
+
 def test_a_rerun_asking_for_task_records_reruns_the_points_without_them(tiny, tmp_path):
     plan = small_plan(tiny)[:2]
     out = tmp_path / "out"

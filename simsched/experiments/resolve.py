@@ -8,7 +8,7 @@ and is blamed on the flag or the file and key it came from.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +92,9 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
     for flag, value in (("--machine", cfg.machine), ("--policy", cfg.policy)):
         if value is not None and not str(value).strip():
             raise ConfigError(flag, None, "is empty; leave it out for the default")
+    # numpy's integers are integers (np.arange(1, 5) of GPU counts, a seed drawn)
+    cfg = replace(cfg, **{k: int(v) for k in ("gpus", "cpus", "steps", "seed")
+                          if isinstance(v := getattr(cfg, k), np.integer)})
     # A scenario given already loaded still takes the run's --scale and --steps.
     sc = (scenario.with_overrides(scale=cfg.scale, steps=cfg.steps) if scenario is not None
           else load_scenario(cfg.scenario, scale=cfg.scale, steps=cfg.steps))

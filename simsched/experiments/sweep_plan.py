@@ -6,6 +6,8 @@ lists and options, and the spread of a sweep over seeds (:func:`seed_spread`).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,19 +42,28 @@ class SweepPoint:
 
     @property
     def key(self) -> str:
-        opts = "".join(f"+{k}={v}" for k, v in self.options)
         seed = "" if self.seed is None else f".s{self.seed}"
-        return f"{self.machine}.{self.gpus}g{self.cpus}c.{self.policy}{opts}{seed}"
+        return f"{self.configuration}{seed}"
 
     @property
     def configuration(self) -> str:
         """The key without the seed: the points that differ by their seed alone share it."""
-        opts = "".join(f"+{k}={v}" for k, v in self.options)
+        opts = "".join(f"+{k}={_option_text(v)}" for k, v in self.options)
         return f"{self.machine}.{self.gpus}g{self.cpus}c.{self.policy}{opts}"
 
     def row(self) -> dict[str, Any]:
         return {"key": self.key, "machine": self.machine, "gpus": self.gpus, "cpus": self.cpus,
                 "policy": self.policy, "seed": self.seed, "options": dict(self.options)}
+
+
+def _option_text(value: Any) -> str:
+    """An option's value in a point's key, which names a folder: a table (a
+    static mapping of hundreds of objects) or a list as a short digest of
+    its content."""
+    if isinstance(value, dict | list | tuple):
+        blob = json.dumps(value, sort_keys=True, default=str)
+        return f"{type(value).__name__}-{hashlib.sha256(blob.encode()).hexdigest()[:10]}"
+    return str(value)
 
 
 def plan_sweep(scenario: str, *, gpus: Sequence[int], cpus: Sequence[int],
@@ -70,9 +81,15 @@ def plan_sweep(scenario: str, *, gpus: Sequence[int], cpus: Sequence[int],
     seeds is what the random victim draws and METIS's seed do to it (the
     paper reports means of 100 executions, §6).
     """
-    for flag, values in (("--gpus", gpus), ("--cpus", cpus), ("--policy", policies)):
-        if not values:
+    for flag, values in (("--gpus", gpus), ("--cpus", cpus), ("--policy", policies),
+                         ("--machine", machines)):
+        if isinstance(values, str | int) or not isinstance(values, Sequence | np.ndarray):
+            raise ConfigError(flag, None, f"expects a list of values, got {values!r}")
+        if not len(values):
             raise ConfigError(flag, None, "needs at least one value")
+    gpus, cpus = ([int(v) if isinstance(v, np.integer) else v for v in vs] for vs in (gpus, cpus))
+    if isinstance(options, dict):  # {name: value} reads as well as (name, value) pairs
+        options = tuple(options.items())
     if seeds is not None:
         if seed is not None:
             raise ConfigError("--seeds", None, "runs every point once per seed: give --seed "
