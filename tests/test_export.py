@@ -155,6 +155,11 @@ def test_tables_of_a_result_equal_the_folder(run_dir, tmp_path):
     disk = load_run(write_run(sim, tmp_path / "r"))
     assert np.array_equal(mem.tasks["start_s"], disk.tasks["start_s"])
     assert paje_trace(mem).count("\n") == paje_trace(disk).count("\n")
+    # with some iterations' tasks only, the decisions kept are those of a folder too
+    part = tables_of(sim.result, [1])
+    disk = load_run(write_run(sim, tmp_path / "r1", tasks=[1]))
+    for col in ("kind", "iteration", "time_s"):
+        assert part.decisions[col].tolist() == disk.decisions[col].tolist()
 
 
 def _random_run(data, tmp):

@@ -356,6 +356,20 @@ def test_a_loaded_scenario_and_given_graphs_still_take_the_runs_steps(tiny, tmp_
         execute(run, trace, graphs[:1])
 
 
+def test_a_profile_built_in_python_runs(tiny):
+    import dataclasses
+
+    from simsched.machine.profile import load_profile
+
+    base = load_profile("gtx295-dual-nehalem-2010")
+    slower = dataclasses.replace(base, name="slow-links", links=tuple(
+        dataclasses.replace(lk, bandwidth_GBps=lk.bandwidth_GBps / 100) for lk in base.links))
+    runs = [simulate(RunConfig(str(tiny), machine=m, gpus=4, cpus=0)) for m in (base, slower)]
+    assert runs[1].run.machine_name == "slow-links"
+    fast, slow = (r.result.makespans_s for r in runs)
+    assert np.all(slow >= fast) and slow.sum() > fast.sum()  # the same run, slower copies
+
+
 def test_numpy_integers_are_integers(tiny):
     run = resolve(RunConfig(str(tiny), gpus=np.int64(2), cpus=np.int32(0), seed=np.int64(3),
                             steps=np.int64(2)))

@@ -123,7 +123,8 @@ def run_name(tables: RunTables) -> str:
     sc, m, pol = (cfg.get(k) or {} for k in ("scenario", "machine", "policy"))
     if not isinstance(sc, dict) or not isinstance(m, dict) or not isinstance(pol, dict):
         return ""
-    pus = f"{m.get('gpus', '?')} GPUs + {m.get('cpus', '?')} CPUs"
+    g, c = m.get("gpus", "?"), m.get("cpus", "?")
+    pus = f"{g} GPU{'' if g == 1 else 's'} + {c} CPU{'' if c == 1 else 's'}"
     return (f"{sc.get('name', '?')} on {m.get('name', '?')} ({pus}), "
             f"{str(pol.get('name', '?')).replace('_', ' ')}")
 
@@ -198,6 +199,7 @@ def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None 
     runs = partition_runs(tables, iteration)
     pus = tables.pu_names
     zoom = ax is None if zoom is None else zoom
+    own = ax is None
     if ax is None:
         height = 0.45 * len(pus) + 1.4
         fig, axes = plt.subplots(2 if zoom else 1, 1, squeeze=False,
@@ -223,15 +225,19 @@ def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None 
                       f"{'steals' if n_steals else 'partition starts'}", fontsize=9)
         last = zax
     last.set_xlabel("time since the start of the iteration (ms)")
-    last.legend(handles=[Patch(color=object_colours(0), label="partition (colour and number: "
-                                                                "object)"),
-                         Patch(color="black", label="input transfer"),
-                         Patch(color=STOLEN_COPY, label="transfer for a stolen partition"),
-                         Line2D([], [], color="crimson", marker="v", linestyle="none",
-                                label="steal (thief's row)")],
-                loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=4, fontsize=8,
-                frameon=False)
-    fig.tight_layout()
+    handles = [Patch(color=object_colours(0), label="partition (colour and number: object)"),
+               Patch(color="black", label="input transfer"),
+               Patch(color=STOLEN_COPY, label="transfer for a stolen partition"),
+               Line2D([], [], color="crimson", marker="v", linestyle="none",
+                      label="steal (thief's row)")]
+    if own:  # under everything, in a strip of its own: clear of the axis label at any size
+        strip = 0.4 / fig.get_figheight()
+        fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0, strip, 1, 1))
+    else:
+        last.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=4,
+                    fontsize=8, frameon=False)
+        fig.tight_layout()
     return fig
 
 

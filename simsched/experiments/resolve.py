@@ -35,11 +35,14 @@ EXPERIMENT_KEYS = {"machine": str, "policy": str, "gpus": int, "cpus": int, "opt
 class RunConfig:
     """What the user asked for; ``None`` means "the scenario's or the default".
 
-    options: policy options as ``(name, value)`` pairs (frozen, hashable).
+    machine: a profile name, a TOML file, or a :class:`MachineProfile` built
+    in Python (``parse_profile`` of a dict, or ``dataclasses.replace`` of a
+    loaded one).  options: policy options as ``(name, value)`` pairs (frozen,
+    hashable).
     """
 
     scenario: str
-    machine: str | None = None
+    machine: str | MachineProfile | None = None
     gpus: int | None = None
     cpus: int | None = None
     policy: str | None = None
@@ -90,7 +93,7 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
     and no CPU worker on a GPU machine (all cores on a CPU-only one).
     """
     for flag, value in (("--machine", cfg.machine), ("--policy", cfg.policy)):
-        if value is not None and not str(value).strip():
+        if isinstance(value, str) and not value.strip():
             raise ConfigError(flag, None, "is empty; leave it out for the default")
     # numpy's integers are integers (np.arange(1, 5) of GPU counts, a seed drawn)
     cfg = replace(cfg, **{k: int(v) for k in ("gpus", "cpus", "steps", "seed")
@@ -101,7 +104,7 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
     exp = experiment_defaults(sc)
     machine = cfg.machine or _beside(sc, exp.get("machine")) or DEFAULT_MACHINE
     try:
-        base = load_profile(machine)
+        base = machine if isinstance(machine, MachineProfile) else load_profile(machine)
     except ConfigError as err:
         if cfg.machine is None and "machine" in exp:  # the file named it: say so
             raise ConfigError(sc.source, "experiment.machine", str(err)) from None

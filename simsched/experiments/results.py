@@ -451,7 +451,9 @@ def tables_of(result: RunResult, iterations: list[int] | None = None) -> RunTabl
     write_task_csv(result, picked, buf["tasks"])
     _records_to(buf["transfers"], TransferRecord,
                 (tr for i in picked for tr in result.iterations[i].transfers))
-    _records_to(buf["decisions"], Decision, result.log.records)
+    # the decisions a results folder of these task records keeps (run_files)
+    _records_to(buf["decisions"], Decision,
+                result.log.of_iterations(set(picked), set(RUN_LEVEL_DECISIONS)))
     _csv_to(buf["iterations"], result.summary_rows(), None)
     pus = result.iterations[0].pu_names if result.iterations else ()
     meta = {"format": RUN_FORMAT, "pu_names": list(pus), "config": {

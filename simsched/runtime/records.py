@@ -147,7 +147,11 @@ class RunResult:
         return [asdict(r) for it in self.iterations for r in it.transfers]
 
     def to_csv(self, folder) -> None:
-        """iterations.csv, tasks.csv, transfers.csv and decisions.csv in folder."""
+        """The runtime's raw tables (iterations, tasks, transfers, decisions as
+        CSV) in folder, for users of the engine alone.  Not a results folder:
+        it has no run.json (the configuration the engine never sees);
+        ``simsched.experiments.results.write_run`` writes the folder that
+        ``load_run``, ``export`` and ``--reference`` read."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         write_csv(folder / "iterations.csv", self.summary_rows())
