@@ -207,13 +207,20 @@ class Scenario:
 
 def load_scenario(path: str | Path, *, scale: float | None = None,
                   steps: int | None = None) -> Scenario:
-    """Read and validate a scenario TOML file.
+    """Read and validate a scenario TOML file, or a bundled scenario by name
+    (``falling-objects``: ``simsched list scenarios``).
 
     Raises :class:`ConfigError` (file and key) for a missing or unreadable
     file, a TOML syntax error, an unknown key, a wrong type or a value out of
     range.
     """
     path = Path(path)
+    if not path.exists() and path.suffix != ".toml" and len(path.parts) == 1:
+        from simsched.bundled import bundled_dir
+
+        named = bundled_dir("scenarios") / f"{path}.toml"
+        if named.is_file():
+            path = named
     source = str(path)
     text = read_text(path, " scenario file")
     try:
