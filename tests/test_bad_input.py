@@ -319,7 +319,7 @@ def test_list_names_a_file_that_is_not_utf8_unreadable(tmp_path, monkeypatch, ca
     (tmp_path / "scenarios").mkdir()
     shutil.copy(REPO / "scenarios" / "bars-on-wall-small.toml", tmp_path / "scenarios")
     (tmp_path / "scenarios" / "binary.toml").write_bytes(b"\xff\xfe\x00name")
-    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("simsched.cli.list.scenarios_dir", lambda: tmp_path / "scenarios")
     assert main(["list", "scenarios"]) == 0
     out = capsys.readouterr().out
     assert "binary.toml" in out and "(unreadable" in out and "bars-on-wall-small" in out

@@ -74,6 +74,14 @@ def test_a_reference_must_be_a_run_of_the_same_physics(tiny, tmp_path, capsys):
                  "--reference", str(ref)]) == 2
     one_line_error(capsys, "one-gpu: ran other physics (scenario 'tiny'")
     assert not (tmp_path / "o").exists()
+    # a renamed copy of the same physics pairs (name and description are no physics)
+    renamed = tmp_path / "renamed.toml"
+    renamed.write_text(tiny.read_text().replace('name = "tiny"', 'name = "tiny-copy"\n'
+                                                'description = "the same scene"'))
+    write_trace(load_scenario(renamed), tmp_path / "cache", pairs_at=lambda s: [(0, 1)])
+    assert main(["run", str(renamed), "--gpus", "2", "--quiet", "--out", str(tmp_path / "c"),
+                 "--reference", str(ref)]) == 0
+    assert json.loads((tmp_path / "c" / "run.json").read_text())["summary"]["reference"]
 
 
 @pytest.mark.parametrize("args, match", [

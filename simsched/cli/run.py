@@ -178,16 +178,19 @@ def _reference(path: str, resolved):
 
     from simsched.errors import ConfigError
     from simsched.experiments.results import load_run
-    from simsched.workload.trace import scenario_hash
+    from simsched.workload.trace import physics_hash, scenario_hash
 
     tables = load_run(path)
     trace = tables.meta.get("trace")
     trace = trace if isinstance(trace, dict) else {}
-    theirs, steps = trace.get("scenario_hash"), trace.get("steps")
+    # (runs written before physics_hash existed are paired by the name-bound hash)
+    by = physics_hash if isinstance(trace.get("physics_hash"), str) else scenario_hash
+    theirs = trace.get("physics_hash") or trace.get("scenario_hash")
+    steps = trace.get("steps")
     if isinstance(theirs, str) and isinstance(steps, int) and steps > 0:
         sc = resolved.scenario  # the same physics, over the reference trace's steps
         same_length = dataclasses.replace(sc, time=dataclasses.replace(sc.time, steps=steps))
-        ours = scenario_hash(same_length.physics_dict())[:len(theirs)]
+        ours = by(same_length.physics_dict())[:len(theirs)]
         if theirs != ours:
             config = tables.meta.get("config")
             scenario = config.get("scenario") if isinstance(config, dict) else None

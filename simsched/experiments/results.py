@@ -99,9 +99,21 @@ def run_document(sim: Simulation, detail: list[int]) -> dict[str, Any]:
             if sim.result.iterations else [],
             "trace": {"folder": str(sim.trace.path), "cached": sim.trace_cached,
                       "scenario_hash": sim.trace.meta.get("scenario_hash"),
+                      "physics_hash": _physics_hash(sim),
                       "steps": sim.trace.n_steps},
             "summary": sim.summary(), "task_iterations": detail, "wall_s": sim.wall_s,
             "complete": True}
+
+
+def _physics_hash(sim: Simulation) -> str:
+    """The run's physics over the trace's steps, name and description aside."""
+    from dataclasses import replace
+
+    from simsched.workload.trace import physics_hash
+
+    sc = sim.run.scenario
+    return physics_hash(replace(sc, time=replace(sc.time, steps=sim.trace.n_steps))
+                        .physics_dict())
 
 
 #: Decision kinds kept for every iteration; the others (map, start, steal...)

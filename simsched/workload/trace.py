@@ -105,6 +105,13 @@ def scenario_hash(physics: dict[str, Any]) -> str:
     return hashlib.sha256(blob.encode("utf-8")).hexdigest()
 
 
+def physics_hash(physics: dict[str, Any]) -> str:
+    """:func:`scenario_hash` without the scenario's ``name`` and ``description``:
+    the same for a renamed copy of the same physics (what a ``--reference``
+    run is paired by)."""
+    return scenario_hash({k: v for k, v in physics.items() if k not in ("name", "description")})
+
+
 def cache_root(override: str | Path | None = None) -> Path:
     """``override``, else ``$SIMSCHED_CACHE``, else ``./.simsched-cache``;
     ConfigError naming where it came from when it, or a folder above it, is
