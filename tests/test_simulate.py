@@ -45,6 +45,18 @@ def write_scenario(folder: Path, steps: int = 4, objects: int = 4, extra: str = 
     return path
 
 
+def twice_as_slow(calibration: dict) -> dict:
+    """A calibration document with every CPU kernel's modelled time doubled (in place)."""
+    for entry in calibration["kinds"].values():
+        model = entry["model"]
+        for coefficient in ("a_s", "b_s", "c_s"):
+            if coefficient in model:
+                model[coefficient] *= 2
+        if "seconds" in model:
+            model["seconds"] = [2 * s for s in model["seconds"]]
+    return calibration
+
+
 def write_trace(scenario, root: Path, pairs_at=None, iterations=None) -> Path:
     """A format-1 trace for ``scenario`` in the cache ``root``: its objects of
     ``scene.particles_min`` particles (5 tetrahedra each), interacting pairs
@@ -324,14 +336,7 @@ def test_a_calibration_refitted_in_the_same_process_gives_its_own_times(tiny, tm
     cal.write_text(json.dumps(doc))
     cfg = RunConfig(str(tiny), gpus=0, cpus=1, calibration=str(cal))
     before = simulate(cfg).result.makespans_s
-    for entry in doc["kinds"].values():  # every CPU kernel twice as slow
-        model = entry["model"]
-        for c in ("a_s", "b_s", "c_s"):
-            if c in model:
-                model[c] *= 2
-        if "seconds" in model:
-            model["seconds"] = [2 * x for x in model["seconds"]]
-    cal.write_text(json.dumps(doc))
+    cal.write_text(json.dumps(twice_as_slow(doc)))
     assert simulate(cfg).result.makespans_s == pytest.approx(2 * before)
 
 

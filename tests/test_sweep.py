@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_simulate import write_scenario, write_trace
+from test_simulate import twice_as_slow, write_scenario, write_trace
 
 from simsched.errors import ConfigError
 from simsched.experiments.results import load_run
@@ -520,14 +520,7 @@ def test_a_finished_point_computed_from_an_edited_calibration_runs_again(tiny, t
     assert sweep(spelt, out, jobs=1, progress=False).ran == []
     key = f"{MACHINE}.0g1c.work_stealing"
     old = makespans(out, key)
-    for entry in doc["kinds"].values():  # every CPU kernel twice as slow
-        model = entry["model"]
-        for coefficient in ("a_s", "b_s", "c_s"):
-            if coefficient in model:
-                model[coefficient] *= 2
-        if "seconds" in model:
-            model["seconds"] = [2 * s for s in model["seconds"]]
-    cal.write_text(json.dumps(doc))
+    cal.write_text(json.dumps(twice_as_slow(doc)))  # every CPU kernel twice as slow
     edited = plan_sweep(str(tiny), gpus=[0], cpus=[1, 2], policies=["work_stealing"],
                         machines=[MACHINE], calibration=str(cal))
     res = sweep(edited, out, jobs=1, progress=False)
