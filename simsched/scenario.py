@@ -197,6 +197,12 @@ class Scenario:
             out = dataclasses.replace(out, scale=scale)
         return out
 
+    @property
+    def n_objects(self) -> int:
+        """How many objects the scene builds (a bar's blocks are objects)."""
+        scene = self.scene
+        return sum(scene.bar_blocks) if isinstance(scene, BarsScene) else scene.objects
+
     def particles(self, nominal: int) -> int:
         """``nominal`` particles after the scale factor (at least :data:`MIN_PARTICLES`)."""
         return max(MIN_PARTICLES, int(round(nominal * self.scale)))

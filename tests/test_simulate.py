@@ -375,6 +375,19 @@ def test_a_profile_built_in_python_runs(tiny):
     assert np.all(slow >= fast) and slow.sum() > fast.sum()  # the same run, slower copies
 
 
+def test_a_static_mapping_is_checked_against_the_scene_before_its_physics(tiny, tmp_path):
+    # tiny has 4 objects, and resolve needs no trace: nothing has run yet
+    base = dict(gpus=2, policy="static_given")
+    with pytest.raises(ConfigError, match=r"mapping: object 2 has no PU: map every object "
+                                          r"\(2 of 4 left out\)"):
+        resolve(RunConfig(str(tiny), **base, options=(("mapping", {0: 0, 1: 1}),)))
+    with pytest.raises(ConfigError, match=r"mapping\.9: the scene has no object 9"):
+        resolve(RunConfig(str(tiny), **base,
+                          options=(("mapping", {0: 0, 1: 1, 2: 0, 3: 1, 9: 0}),)))
+    assert resolve(RunConfig(str(tiny), **base,
+                             options=(("mapping", {0: 0, 1: 1, 2: 0, 3: 1}),))).gpus == 2
+
+
 def test_numpy_integers_are_integers(tiny):
     run = resolve(RunConfig(str(tiny), gpus=np.int64(2), cpus=np.int32(0), seed=np.int64(3),
                             steps=np.int64(2)))

@@ -138,6 +138,9 @@ def resolve(cfg: RunConfig, *, scenario: Scenario | None = None) -> ResolvedRun:
             pol.setup(Machine.from_profile(profile).pus(), np.random.default_rng(0),
                       DecisionLog())
             check_run(sc.time.steps)
+        check_objects = getattr(pol, "check_objects", None)
+        if check_objects is not None:  # before the trace: the scene says how many
+            check_objects(sc.n_objects)
     except ConfigError as err:  # blame the file where the name or option came from it
         if err.source == "--policy" and cfg.policy is None and "policy" in exp:
             raise ConfigError(sc.source, "experiment.policy", err.detail) from None

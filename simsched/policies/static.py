@@ -31,14 +31,30 @@ class StaticPolicy(Policy):
                     raise ConfigError(f"policy {self.name}", f"{key}.{ident}",
                                       f"PU {pu} does not exist (this machine's PUs: 0..{n - 1})")
 
-    def start_iteration(self, view: IterationView) -> dict[int, list[int]]:
-        by_obj, by_part = self.config["mapping"], self.config["partitions"]
-        objects = {part.obj for part in view.graph.partitions}
+    def check_objects(self, n_objects: int) -> None:
+        """Refuse, before the run, a ``mapping`` that is not of the scene's
+        objects 0..n-1 (unless ``partitions`` places partitions by hand)."""
+        if self.config["partitions"]:
+            return
+        self._check_mapping(set(range(n_objects)))
+
+    def _check_mapping(self, objects: set[int]) -> None:
+        by_obj = self.config["mapping"]
         stray = sorted(set(by_obj) - objects)
         if stray:
             raise ConfigError(f"policy {self.name}", f"mapping.{stray[0]}",
                               f"the scene has no object {stray[0]} (objects "
                               f"{min(objects)}..{max(objects)})")
+        missing = sorted(objects - set(by_obj))
+        if missing:
+            raise ConfigError(f"policy {self.name}", "mapping",
+                              f"object {missing[0]} has no PU: map every object "
+                              f"({len(missing)} of {len(objects)} left out)")
+
+    def start_iteration(self, view: IterationView) -> dict[int, list[int]]:
+        by_obj, by_part = self.config["mapping"], self.config["partitions"]
+        if not by_part:  # (a bare engine, or a graph of other objects than the scene's)
+            self._check_mapping({part.obj for part in view.graph.partitions})
         queues: dict[int, list[int]] = {pu.id: [] for pu in view.pus}
         for part in view.graph.partitions:
             pu = by_part.get(part.id, by_obj.get(part.obj))
