@@ -211,3 +211,23 @@ def test_whatif_table_has_speedups_against_the_reference_on_the_same_machine():
     assert runs[k(Q, 8, 0)]["speedup"] == pytest.approx(8 / ((15 + 8 / 7) / 12))
     assert out["fig3"]["whatif_machine_fig3_metrics"]["average_speedup"] == pytest.approx(4.0)
     assert "fig3" in out and "fig5" in out
+
+
+def test_each_comparative_claim_says_how_far_it_is_from_flipping():
+    claims = build_summary(hand_made(**{"fig4b-large": fig4b(3.5, 2.0, 3.0, 1.0)}))["claims"]
+    n = {k: c["numbers"] for k, c in claims.items()}
+    het, hom = (n["heterogeneous_below_homogeneous"][f"{w}_average_speedup"]
+                for w in ("heterogeneous", "homogeneous"))
+    assert claims["heterogeneous_below_homogeneous"]["margin"] == pytest.approx((hom - het) / het)
+    f5 = n["fig5_cooperative_speedup"]
+    assert claims["fig5_cooperative_speedup"]["margin"] == pytest.approx(
+        (f5["gpu4_cpu4_priority"] - f5["sum"]) / f5["sum"])
+    large = n["fig4b_large_stealing_loses"]["mean_time_s"]
+    slowest_other = max(large["static_partition"], large["round_robin"])
+    assert claims["fig4b_large_stealing_loses"]["margin"] == pytest.approx(
+        (large["work_stealing"] - slowest_other) / slowest_other)
+    # the sign is the verdict wherever there is one margin
+    for c in claims.values():
+        if c["margin"] is not None:
+            assert (c["margin"] > 0) == c["holds"]
+    assert claims["fig3_objects_separate_at_end"]["margin"] is None

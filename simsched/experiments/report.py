@@ -69,12 +69,15 @@ def values_table(summary: dict[str, Any]) -> list[str]:
 
 
 def claims_table(summary: dict[str, Any]) -> list[str]:
-    rows = ["| claim | statement | holds | numbers |", "|---|---|---|---|"]
+    rows = ["| claim | statement | holds | margin | numbers |", "|---|---|---|---|---|"]
     for key, c in summary["claims"].items():
         holds = "**holds**" if c["holds"] else "does not hold"
         if "holds_in" in c:
             holds += f" (alone: in {c['holds_in']} of {c['executions']} executions)"
-        rows.append(f"| `{key}` | {c['statement']} | {holds} | {_short_numbers(c['numbers'])} |")
+        m = c.get("margin")
+        margin = "–" if m is None else (f"{m:+.2%}" if abs(m) < 0.01 else f"{m:+.1%}")
+        rows.append(f"| `{key}` | {c['statement']} | {holds} | {margin} | "
+                    f"{_short_numbers(c['numbers'])} |")
     return rows
 
 

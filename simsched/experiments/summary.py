@@ -211,11 +211,32 @@ def evaluate_claims(parts: dict[str, PartData]) -> dict[str, dict[str, Any]]:
         "heterogeneous_below_homogeneous": (
             het < hom, {"heterogeneous_average_speedup": het, "homogeneous_average_speedup": hom}),
     }
+    def by(a: float, b: float) -> float:  # how far a is above b, relative to b
+        return (a - b) / b
+
+    aff = [by(min(t[p] for p in others), t["affinity_stealing"]) for t in (small, large)]
+    # How far each comparison is from flipping: positive where the claim holds.
+    margins = {
+        "fig3_objects_separate_at_end": None,  # two conditions, no single margin
+        "fig4b_small_stealing_beats_static_and_rr": by(
+            min(small["static_partition"], small["round_robin"]), small["work_stealing"]),
+        "fig4b_large_stealing_loses": by(
+            large["work_stealing"], max(large["static_partition"], large["round_robin"])),
+        "fig4b_affinity_best": min(aff),
+        "fig5_cooperative_speedup": by(mix_ps, cpu4 + gpu4),
+        "fig5_competitive_speeddown": by(gpu4, mix_ws),
+        "fig5_priority_beats_standard": (min(by(v["priority_stealing"], v["work_stealing"])
+                                             for v in mixes.values()) if mixes else None),
+        "heterogeneous_below_homogeneous": by(hom, het),
+    }
     out = {}
     for claim in CLAIMS:
         holds, numbers = results[claim.key]
+        margin = margins[claim.key]
         out[claim.key] = {"experiment": claim.experiment, "statement": claim.statement,
-                          "holds": bool(holds), "numbers": numbers, "source": claim.source}
+                          "holds": bool(holds), "numbers": numbers,
+                          "margin": None if margin is None else float(margin),
+                          "source": claim.source}
     return out
 
 
