@@ -145,6 +145,15 @@ def test_a_calibration_whose_machine_is_not_an_object_is_refused(tmp_path, capsy
     one_line_error(capsys, "cal.json: machine: must be an object, got 'x'")
 
 
+def test_validate_and_run_take_a_bundled_scenario_or_machine_by_name(capsys):
+    assert main(["validate", "independent-objects", "gtx295-dual-nehalem-2010"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("ok: independent-objects: scenario 'independent-objects'")
+    assert out[1].startswith("ok: gtx295-dual-nehalem-2010: machine 'gtx295-dual-nehalem-2010'")
+    assert main(["validate", "no-such-scene"]) == 2
+    one_line_error(capsys, "no-such-scene: cannot read")
+
+
 def test_validate_names_the_kernel_kinds_a_calibration_lacks(tmp_path, capsys):
     # a run would stop at its first task of such a kind: validate says so first
     path = calibration(tmp_path)

@@ -15,7 +15,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     "(trace.json + trace.npz, docs/design.md) and a plot of interacting pairs "
                     "and CG iterations per step.  An unchanged scenario is not recomputed.",
     )
-    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/falling-objects.toml")
+    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/falling-objects.toml, "
+                   "or a bundled scenario's name (simsched list scenarios)")
     p.add_argument("--scale", type=float, default=None, metavar="F",
                    help="multiply every particle count by F (0 < F <= 1), for quick runs")
     p.add_argument("--steps", type=int, default=None, metavar="K",

@@ -20,7 +20,8 @@ def positive_int(text: str) -> int:
 
 def add_run_arguments(p: argparse.ArgumentParser, *, counts: type = int) -> None:
     """The options ``run`` and ``sweep`` share (``counts``: int or str for lists)."""
-    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/falling-objects.toml")
+    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/falling-objects.toml, "
+                   "or a bundled scenario's name (simsched list scenarios)")
     p.add_argument("--steps", type=positive_int, default=None, metavar="K",
                    help="simulate the first K steps (default: the scenario's time.steps)")
     p.add_argument("--seed", type=int, default=None, metavar="S",
