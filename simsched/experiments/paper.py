@@ -153,8 +153,8 @@ def parts() -> tuple[Part, ...]:
 
 
 def scenario_path(part: Part, scenarios: str | Path | None = None) -> Path:
-    """The part's scenario file: in ``scenarios`` if given, else ``./scenarios``
-    when it exists, else the bundled one (:func:`simsched.bundled.bundled_dir`)."""
+    """The part's scenario file: in ``scenarios`` if given, else the bundled
+    one (:func:`simsched.bundled.bundled_dir`)."""
     if scenarios is None:
         from simsched.bundled import bundled_dir
 
