@@ -73,6 +73,7 @@ def plot_speedup_per_iteration(data: PartData, title: str, machine: str = FIG3_M
     line on the pairs' axis).
     """
     plt = _pyplot()
+    gpus = tuple(gpus)  # walked twice: the curves, then the paper's marks
     fig = ax.figure if ax is not None else plt.figure(figsize=(9, 5.6))
     ax = ax if ax is not None else fig.add_subplot()
     one = data.times(Point(machine, 1, 0, "work_stealing"))
