@@ -135,6 +135,8 @@ def test_export_from_memory_and_bad_input(run_dir, tmp_path):
     with pytest.raises(ConfigError, match=r"--iterations: iteration 7 out of range \(0..2\)"):
         chrome_trace(tables, [7])
     assert chrome_trace(tables, [-1]) == chrome_trace(tables, [2])  # from the end, as --tasks
+    with pytest.raises(ConfigError, match=r"iteration 3 out of range \(0..2\)"):
+        chrome_trace(tables, [3])  # one past the end: no wrap to 0
     sel = tables.tasks["iteration"] == 2  # a run that kept the tasks of its last step only
     last_only = dataclasses.replace(tables, tasks={c: v[sel] for c, v in tables.tasks.items()})
     with pytest.raises(ConfigError, match=r"iteration 1 has no task records \(recorded: 2..2\)"):

@@ -79,6 +79,7 @@ def test_link_bytes_per_iteration_on_a_log_axis(parts):
     assert ax.get_yscale() == "log" and "mean of 4 iterations" in ax.get_title()
     assert [t.get_text() for t in ax.get_xticklabels()] == ["pcie0\n(GPUs 0-1)\nhost to GPU",
                                                             "pcie1\nGPU to host"]
+    assert figures._link_label("l:d2h", {"l": (3,)}) == "l\n(GPU 3)\nGPU to host"
 
 
 def test_fig3_marks_the_papers_numbers_beside_the_curves(parts):

@@ -108,6 +108,27 @@ def test_the_zoom_holds_the_stretch_with_the_most_steals():
     assert zoom_window(tables([1.15, 1.18]), 0) == pytest.approx((1.1, 1.2))
 
 
+def test_a_stolen_partitions_copies_are_orange_the_others_black(run_dir):
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import to_rgba
+
+    from simsched.experiments.gantt import STOLEN_COPY
+
+    tables = load_run(run_dir)
+    tr = tables.transfers
+    sel = tr["iteration"] == 1
+    stolen = int(np.sum(sel & (tr["stolen"] == True)))  # noqa: E712
+    assert 0 < stolen < int(np.sum(sel))  # the run has both kinds
+
+    def rects(colour):
+        ax = plot_gantt(tables, 1, zoom=False).axes[0]
+        return sum(len(c.get_paths()) for c in ax.collections if isinstance(c, PolyCollection)
+                   and tuple(c.get_facecolor()[0]) == to_rgba(colour))
+
+    assert rects(STOLEN_COPY) == stolen
+    assert rects("black") == int(np.sum(sel)) - stolen
+
+
 def test_the_chart_names_the_run_and_zooms_in_a_second_panel(run_dir):
     fig = plot_gantt(load_run(run_dir), 1)
     whole, zoom = fig.axes

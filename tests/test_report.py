@@ -42,6 +42,20 @@ def test_claim_rows_say_whether_each_claim_holds():
     assert sum("does not hold" in r for r in rows.values()) == 1
 
 
+def test_claim_rows_show_the_margin_and_numbers_in_their_units():
+    summary = build_summary(hand_made())
+    summary["claims"]["heterogeneous_below_homogeneous"]["margin"] = 0.0027
+    summary["claims"]["fig5_cooperative_speedup"]["margin"] = -0.15
+    rows = rows_by_key(report.claims_table(summary))
+    assert "| +0.27% |" in rows["heterogeneous_below_homogeneous"]  # two decimals under 1 %
+    assert "| -15.0% |" in rows["fig5_cooperative_speedup"]
+    assert "| – |" in rows["fig3_objects_separate_at_end"]  # two conditions, no margin
+    # seconds as milliseconds, a speedup as a speedup
+    assert "round_robin: " in rows["fig4b_small_stealing_beats_static_and_rr"]
+    assert " ms" in rows["fig4b_small_stealing_beats_static_and_rr"]
+    assert " ms" not in rows["fig3_objects_separate_at_end"]
+
+
 def test_disagreements_list_exactly_the_misses():
     summary = build_summary(hand_made(**{"fig4b-large": fig4b(3.5, 2.0, 3.0, 1.0)}))
     lines = report.disagreements(summary)

@@ -159,6 +159,10 @@ def test_experiment_machine_file_is_found_beside_the_scenario(tmp_path, cache_di
     path = write_scenario(tmp_path / "w", extra='[experiment]\nmachine = "my.toml"\n')
     monkeypatch.chdir(tmp_path)  # not the scenario's folder
     assert resolve(RunConfig(str(path))).machine_name == "mine"
+    (tmp_path / "w" / "sub").mkdir()  # a path without the suffix is a path too
+    (tmp_path / "w" / "sub" / "m").write_text((tmp_path / "w" / "my.toml").read_text())
+    sub_path = write_scenario(tmp_path / "w", extra='[experiment]\nmachine = "sub/m"\n')
+    assert resolve(RunConfig(str(sub_path))).machine_name == "mine"
     named = write_scenario(tmp_path / "w",
                            extra='[experiment]\nmachine = "gtx295-dual-nehalem-2010"\n')
     assert resolve(RunConfig(str(named))).machine_name == "gtx295-dual-nehalem-2010"
@@ -311,6 +315,9 @@ def test_write_run_never_replaces_a_foreign_folder(tiny, tmp_path):
     assert (precious / "notes.txt").read_text() == "keep me"
     write_run(sim, tmp_path / "run")
     write_run(sim, tmp_path / "run")  # a run folder is replaced
+    (tmp_path / "run" / "run.json").write_text("{not json")  # but not one posing as a run
+    with pytest.raises(ConfigError):
+        write_run(sim, tmp_path / "run")
 
 
 def test_written_folder_is_the_text_a_sweep_worker_sends(tiny, tmp_path):
@@ -386,6 +393,18 @@ def test_a_static_mapping_is_checked_against_the_scene_before_its_physics(tiny, 
                           options=(("mapping", {0: 0, 1: 1, 2: 0, 3: 1, 9: 0}),)))
     assert resolve(RunConfig(str(tiny), **base,
                              options=(("mapping", {0: 0, 1: 1, 2: 0, 3: 1}),))).gpus == 2
+    with pytest.raises(ConfigError, match=r"mapping\.3: PU 2 does not exist \(this machine's "
+                                          r"PUs: 0..1\)"):
+        resolve(RunConfig(str(tiny), **base, options=(("mapping", {0: 0, 1: 1, 2: 0, 3: 2}),)))
+    # partitions placed by hand: the mapping need not cover the objects
+    by_hand = RunConfig(str(tiny), **base, options=(("partitions", {0: 1}), ("mapping", {})))
+    assert resolve(by_hand).options["partitions"] == {0: 1}
+
+
+def test_bundled_scenarios_by_name_and_their_object_counts():
+    bars = load_scenario("bars-on-wall-small")  # a name, no path
+    assert bars.name == "bars-on-wall-small" and bars.n_objects == 30  # 30 blocks in 12 bars
+    assert load_scenario("independent-objects").n_objects == 32
 
 
 def test_numpy_integers_are_integers(tiny):

@@ -231,3 +231,6 @@ def test_each_comparative_claim_says_how_far_it_is_from_flipping():
         if c["margin"] is not None:
             assert (c["margin"] > 0) == c["holds"]
     assert claims["fig3_objects_separate_at_end"]["margin"] is None
+    # affinity: the closer of the two block sizes decides
+    two = build_summary(hand_made(**{"fig4b-large": fig4b(3.5, 2.0, 3.0, 1.5)}))["claims"]
+    assert two["fig4b_affinity_best"]["margin"] == pytest.approx((2.0 - 1.5) / 1.5)

@@ -74,6 +74,8 @@ def test_parse_counts_and_options():
                     "priority_affinity_stealing": (("warmup_iterations", "1"),)}
     with pytest.raises(ConfigError, match="no policy of the sweep"):
         split_options(["work_stealing"], [("warmup_iterations", "1")])
+    with pytest.raises(ConfigError, match="policy 'heft' is not in the sweep"):
+        split_options(["work_stealing"], [("heft.warmup_iterations", "1")])
     # a policy's own value wins over the general one, in either order
     for order in (1, -1):
         given = [("warmup_iterations", "2"), ("priority_stealing.warmup_iterations", "3")]
@@ -445,8 +447,14 @@ def test_plan_takes_what_python_callers_pass_and_names_a_slip(tiny):
                       options={"mapping": {o: o % 2 for o in range(4)}})
     keys = [p.key for p, _ in plan]
     assert [r.gpus for _, r in plan] == [2, 3] and all(type(r.gpus) is int for _, r in plan)
-    # a table's value enters the key, which names a folder, as a digest
+    assert all(type(p.gpus) is int and type(p.cpus) is int for p, _ in plan)  # (sweep.json)
+    json.dumps([p.row() for p, _ in plan])
+    # a table's value enters the key, which names a folder, as a digest; so does a list
     assert all(len(k) < 90 and "{" not in k and "+mapping=dict-" in k for k in keys)
+    from simsched.experiments.sweep_plan import SweepPoint
+
+    listed = SweepPoint(MACHINE, 1, 0, "work_stealing", (("order", [3, 1, 2]),))
+    assert listed.key.startswith(f"{MACHINE}.1g0c.work_stealing+order=list-")
     for kwargs, match in ((dict(policies="work_stealing"), "--policy: expects a list of values, "
                                                             "got 'work_stealing'"),
                           (dict(gpus=2), "--gpus: expects a list of values, got 2")):
@@ -467,6 +475,11 @@ def test_a_rerun_asking_for_task_records_reruns_the_points_without_them(tiny, tm
     assert tables.task_iterations == [2] and len(tables.tasks["iteration"]) > 0
     # they hold those records now: nothing runs; fewer records asked for: neither
     assert sweep(plan, out, tasks="2", jobs=1, progress=False).ran == []
+    doc_path = out / "points" / plan[1][0].key / "run.json"  # a run.json without the list
+    doc = json.loads(doc_path.read_text())
+    del doc["task_iterations"]
+    doc_path.write_text(json.dumps(doc))
+    assert sweep(plan, out, tasks="2", jobs=1, progress=False).ran == [plan[1][0].key]
     assert sweep(plan, out, jobs=1, progress=False).ran == []
     # a choice out of range is refused even with every point finished
     with pytest.raises(ConfigError, match=r"--tasks: iteration 7 out of range \(0..2\)"):
@@ -513,8 +526,13 @@ def test_a_finished_point_computed_from_an_edited_calibration_runs_again(tiny, t
     out = tmp_path / "out"
     first = sweep(plan, out, jobs=1, progress=False)
     assert sweep(plan, out, jobs=1, progress=False).ran == []
-    # the same file spelt another way is the same sweep, and its points are kept
+    # the same file spelt another way is the same sweep, and its points are kept,
+    # also where the folder's index recorded another spelling
     monkeypatch.chdir(tmp_path)
+    index = json.loads((out / "sweep.json").read_text())
+    index["identity"]["calibration"] = "cal.json"
+    (out / "sweep.json").write_text(json.dumps(index))
+    assert sweep(plan, out, jobs=1, progress=False).ran == []
     spelt = plan_sweep(str(tiny), gpus=[0], cpus=[1, 2], policies=["work_stealing"],
                        machines=[MACHINE], calibration="cal.json")
     assert sweep(spelt, out, jobs=1, progress=False).ran == []

@@ -122,3 +122,26 @@ def test_sweep_bar_never_passes_its_total_from_fractional_moves(recwarn):
     finally:
         bar.close()
     assert not [w for w in recwarn if "clamping" in str(w.message)]
+
+
+def test_sweep_bar_counts_each_point_once(five, tmp_path, monkeypatch):
+    # a group's points are counted when it is written, and its share in flight
+    # is taken back then: whole points never exceed the points of the sweep
+    from simsched.experiments import sweep as sweep_module
+
+    bars = []
+
+    class Recorded(sweep_module._Bar):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            bars.append(self)
+
+    monkeypatch.setattr(sweep_module, "_Bar", Recorded)
+    plan = plan_sweep(str(five), gpus=[1, 2], cpus=[0], policies=["work_stealing"],
+                      machines=[MACHINE])
+    sweep(plan, tmp_path / "out", jobs=1, progress=False)
+    (bar,) = bars
+    assert bar.whole == len(plan) and bar.inflight == {}
+    bar.in_flight(("x", "y"), 5.0)
+    bar.written(10, ("x", "y"))
+    assert bar.inflight == {} and bar.whole == len(plan) + 10
