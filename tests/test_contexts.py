@@ -201,3 +201,12 @@ def test_an_iteration_state_is_freed_without_the_cycle_collector(monkeypatch, ex
     finally:
         if enabled:
             gc.enable()
+
+
+def test_a_bare_engines_static_mapping_names_an_object_the_graph_lacks():
+    # partitions' objects: b.partition(i) gives partition i object i
+    graph = steal_like_graph()
+    eng = Engine(exclusive(False), StaticPolicy(mapping={0: 0, 1: 0, 2: 1, 7: 1}),
+                 TableCosts({"k": 1e-3}), np.random.default_rng(0))
+    with pytest.raises(ConfigError, match=r"mapping\.7: the scene has no object 7"):
+        eng.run_iteration(graph)
