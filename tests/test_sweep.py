@@ -481,6 +481,16 @@ def test_a_rerun_asking_for_task_records_reruns_the_points_without_them(tiny, tm
     doc_path.write_text(json.dumps(doc))
     assert sweep(plan, out, tasks="2", jobs=1, progress=False).ran == [plan[1][0].key]
     assert sweep(plan, out, jobs=1, progress=False).ran == []
+    # interrupted after its first point, such a rerun leaves the others pending,
+    # not done without their records
+    def stop(res):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep(plan, out, tasks="0", jobs=1, progress=False, on_point=stop)
+    status = {p["key"]: p["status"] for p in json.loads((out / "sweep.json").read_text())
+              ["points"]}
+    assert sorted(status.values()) == ["done", "pending"]
     # a choice out of range is refused even with every point finished
     with pytest.raises(ConfigError, match=r"--tasks: iteration 7 out of range \(0..2\)"):
         sweep(plan, out, tasks="7", jobs=1, progress=False)
