@@ -33,3 +33,13 @@ def bundled_dir(name: str) -> Path:
     candidates += [Path(p) / "share" / "simsched" / name for p in dict.fromkeys(prefixes)]
     candidates.append(Path.cwd() / name)
     return next((c for c in candidates if c.is_dir()), candidates[-1])
+
+
+def named(name: str | Path, *folders: Path) -> Path:
+    """``name`` as a path; or, where no such file is and ``name`` is a bare
+    name (``falling-objects``), ``<folder>/<name>.toml`` of the first of
+    ``folders`` that has it (a bundled scenario or profile by its name)."""
+    path = Path(name)
+    if path.exists() or path.suffix or len(path.parts) != 1:
+        return path
+    return next((f / f"{name}.toml" for f in folders if (f / f"{name}.toml").is_file()), path)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from simsched.bundled import bundled_dir, named
 from simsched.errors import ConfigError, read_text
 
 SCENE_KINDS = ("falling", "bars", "independent")
@@ -220,13 +221,7 @@ def load_scenario(path: str | Path, *, scale: float | None = None,
     file, a TOML syntax error, an unknown key, a wrong type or a value out of
     range.
     """
-    path = Path(path)
-    if not path.exists() and path.suffix != ".toml" and len(path.parts) == 1:
-        from simsched.bundled import bundled_dir
-
-        named = bundled_dir("scenarios") / f"{path}.toml"
-        if named.is_file():
-            path = named
+    path = named(path, bundled_dir("scenarios"))
     source = str(path)
     text = read_text(path, " scenario file")
     try:

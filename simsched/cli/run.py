@@ -175,8 +175,6 @@ def _export_formats(text: str | None) -> list[str]:
 def _reference(path: str, resolved):
     """The reference run's makespans; ConfigError if it ran another scene
     (its iterations would be paired with steps of other physics)."""
-    import dataclasses
-
     from simsched.errors import ConfigError
     from simsched.experiments.results import load_run
     from simsched.workload.trace import physics_hash, scenario_hash
@@ -189,9 +187,8 @@ def _reference(path: str, resolved):
     theirs = trace.get("physics_hash") or trace.get("scenario_hash")
     steps = trace.get("steps")
     if isinstance(theirs, str) and isinstance(steps, int) and steps > 0:
-        sc = resolved.scenario  # the same physics, over the reference trace's steps
-        same_length = dataclasses.replace(sc, time=dataclasses.replace(sc.time, steps=steps))
-        ours = by(same_length.physics_dict())[:len(theirs)]
+        # the same physics, over the reference trace's steps
+        ours = by(resolved.scenario.with_overrides(steps=steps).physics_dict())[:len(theirs)]
         if theirs != ours:
             config = tables.meta.get("config")
             scenario = config.get("scenario") if isinstance(config, dict) else None

@@ -52,24 +52,13 @@ def kind_of(path: Path) -> str:
                       "profile (no [cpu]/[host]); pass --kind")
 
 
-def bundled(name: str) -> Path:
-    """``name`` as a path, or the bundled scenario or machine profile of that
-    name (``simsched list scenarios`` / ``machines``) where no such file is."""
-    path = Path(name)
-    if path.exists() or path.suffix or len(path.parts) != 1:
-        return path
-    from simsched.bundled import bundled_dir
+def check(name: str, kind: str = "auto") -> str:
+    """Check one file (or a bundled scenario or profile by its name); returns a
+    one-line description, raises SimschedError."""
+    from simsched.bundled import bundled_dir, named
     from simsched.machine.profile import models_dir
 
-    for folder in (bundled_dir("scenarios"), models_dir()):
-        if (folder / f"{name}.toml").is_file():
-            return folder / f"{name}.toml"
-    return path
-
-
-def check(name: str, kind: str = "auto") -> str:
-    """Check one file; returns a one-line description, raises SimschedError."""
-    path = bundled(name)
+    path = named(name, bundled_dir("scenarios"), models_dir())
     name = str(path)
     kind = kind_of(path) if kind == "auto" else kind
     if kind == "scenario":

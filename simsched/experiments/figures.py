@@ -35,13 +35,6 @@ DPI = 130
 PAPER = {"color": "black", "lw": 1.0}
 
 
-def published(key: str) -> float:
-    """The paper's value of ``key`` (:mod:`simsched.experiments.published`)."""
-    from simsched.experiments.published import VALUES
-
-    return next(v.value for v in VALUES if v.key == key)
-
-
 def _pyplot():
     from simsched.plotting import pyplot
 
@@ -277,23 +270,28 @@ def draw_all(parts: dict[str, PartData], summary: dict | None, folder: str | Pat
     """Every figure of the reproduction into ``folder``; returns the files."""
     from tqdm import tqdm
 
+    from simsched.experiments.published import value
+
+    def paper_value(key: str) -> float:
+        return value(key).value
+
     folder = Path(folder)
     jobs = [
         ("fig3", lambda: plot_speedup_per_iteration(
             parts["fig3"], "Fig 3: 64 FEM objects falling, speedup per iteration",
-            paper={"no_collision": published("fig3_gpu8_speedup_no_collision"),
-                   "average": published("fig3_gpu8_average_speedup"),
-                   "worst": (published("fig3_gpu8_worst_iteration"),
-                             published("fig3_gpu8_worst_efficiency")),
-                   "pairs": published("fig3_max_colliding_pairs")})),
+            paper={"no_collision": paper_value("fig3_gpu8_speedup_no_collision"),
+                   "average": paper_value("fig3_gpu8_average_speedup"),
+                   "worst": (paper_value("fig3_gpu8_worst_iteration"),
+                             paper_value("fig3_gpu8_worst_efficiency")),
+                   "pairs": paper_value("fig3_max_colliding_pairs")})),
         ("heterogeneous", lambda: plot_speedup_per_iteration(
             parts["heterogeneous"], "Heterogeneous objects (half FEM, half springs), speedup "
             "per iteration",
-            paper={"average": published("heterogeneous_gpu8_average_speedup")})),
+            paper={"average": paper_value("heterogeneous_gpu8_average_speedup")})),
         ("fig4b", lambda: plot_fig4b(parts["fig4b-small"], parts["fig4b-large"])),
         ("fig5", lambda: plot_fig5(parts["fig5"], paper={
-            "4c": published("fig5_cpu4_speedup"), "4g": published("fig5_gpu4_speedup"),
-            "4g4c": published("fig5_gpu4_cpu4_priority_speedup")})),
+            "4c": paper_value("fig5_cpu4_speedup"), "4g": paper_value("fig5_gpu4_speedup"),
+            "4g4c": paper_value("fig5_gpu4_cpu4_priority_speedup")})),
         ("link-bytes", lambda: _draw_links(parts)),
     ]
     files: list[Path] = []

@@ -95,19 +95,30 @@ def object_colours(obj) -> np.ndarray:
 ZOOM_SHARE = 1 / 12
 
 
-def zoom_window(tables: RunTables, iteration: int, share: float = ZOOM_SHARE
-                ) -> tuple[float, float]:
+def steals(tables: RunTables, iteration: int) -> np.ndarray:
+    """Which decision rows are the steals of ``iteration`` (a boolean mask)."""
+    d = tables.decisions
+    if not len(d["kind"]):
+        return np.zeros(0, dtype=bool)
+    return (d["iteration"] == iteration) & (d["kind"] == "steal")
+
+
+def zoom_window(tables: RunTables, iteration: int, share: float = ZOOM_SHARE,
+                runs: dict | None = None) -> tuple[float, float]:
     """(start_s, end_s) of the zoom panel: the stretch of ``share`` of the
     iteration with the most steals, or with the most partition runs starting
-    where nothing is stolen; the earliest such stretch."""
+    where nothing is stolen; the earliest such stretch.  runs: the
+    iteration's :func:`partition_runs`, if the caller has them."""
     makespan = float(tables.makespans_s()[iteration])
     width = share * makespan
     if width <= 0:
         return 0.0, makespan
-    d = tables.decisions
-    steal = (d["iteration"] == iteration) & (d["kind"] == "steal") if len(d["kind"]) else []
-    times = np.asarray(d["time_s"][steal] if np.any(steal) else
-                       partition_runs(tables, iteration)["start_s"], dtype=float)
+    steal = steals(tables, iteration)
+    if steal.any():
+        times = np.asarray(tables.decisions["time_s"][steal], dtype=float)
+    else:
+        runs = runs if runs is not None else partition_runs(tables, iteration)
+        times = np.asarray(runs["start_s"], dtype=float)
     if not len(times):
         return 0.0, width
     times = np.sort(times)
@@ -165,7 +176,7 @@ def _draw_rows(ax, tables: RunTables, iteration: int, runs: dict, window: tuple[
                 ax.broken_barh(bars, (p + ROW / 2, TRANSFER_BAND), facecolors=colour,
                                linewidth=0)
     d = tables.decisions
-    steal = (d["iteration"] == iteration) & (d["kind"] == "steal") if len(d["kind"]) else []
+    steal = steals(tables, iteration)
     n_steals = int(np.sum(steal))
     if n_steals:
         ax.plot(d["time_s"][steal] * ms, d["pu"][steal] - ROW / 2 - 0.1, linestyle="none",
@@ -217,7 +228,7 @@ def plot_gantt(tables: RunTables, iteration: int, *, ax=None, title: str | None 
                  fontsize=9)
     last = ax
     if zax is not None:
-        lo, hi = zoom_window(tables, iteration)
+        lo, hi = zoom_window(tables, iteration, runs=runs)
         ax.axvspan(lo * 1e3, hi * 1e3, color="royalblue", alpha=0.12, lw=0)
         _draw_rows(zax, tables, iteration, runs, (lo, hi))
         zax.set_title(f"zoom: {lo * 1e3:.2f}-{hi * 1e3:.2f} ms (shaded above), the "

@@ -139,7 +139,7 @@ def disagreements(summary: dict[str, Any]) -> list[str]:
     return lines or ["Every published value meets its goal and every claim holds."]
 
 
-def whatif_tables(summary: dict[str, Any]) -> list[str]:
+def run_tables(summary: dict[str, Any]) -> list[str]:
     """Per part, every run with its mean time and its speedup against the
     part's reference run (the ratio of their mean times)."""
     lines = []
@@ -190,7 +190,7 @@ CAPTIONS = {
 }
 
 
-def _caption(stem: str, summary: dict[str, Any]) -> str:
+def _caption(stem: str) -> str:
     if stem.startswith("gantt-"):
         return (f"Gantt chart of iteration {stem[6:]} of the 8-GPU Fig 3 run, its least "
                 "efficient (`gantt/` holds that run's records): the whole iteration, and a "
@@ -245,12 +245,12 @@ def render(summary: dict[str, Any], figures: list[Path], folder: Path) -> str:
              "## Figures", ""]
     for f in pngs:
         lines += [f"![{f.stem}]({os.path.relpath(f, folder)})", ""]
-        caption = _caption(f.stem, summary)
+        caption = _caption(f.stem)
         if caption:
             lines += [f"*{caption}*", ""]
     lines += ["## What if: the H100 machine and the comparison policies", "",
               *whatif_section(summary),
-              "## Every run", "", *whatif_tables(summary),
+              "## Every run", "", *run_tables(summary),
               "## Where the time went", "",
               "`sweep.<part>.done_at` is when that part's last point was written, in seconds "
               "from the start of the call that swept it: the parts share one pool of workers, "

@@ -107,12 +107,9 @@ def run_document(sim: Simulation, detail: list[int]) -> dict[str, Any]:
 
 def _physics_hash(sim: Simulation) -> str:
     """The run's physics over the trace's steps, name and description aside."""
-    from dataclasses import replace
-
     from simsched.workload.trace import physics_hash
 
-    sc = sim.run.scenario
-    return physics_hash(replace(sc, time=replace(sc.time, steps=sim.trace.n_steps))
+    return physics_hash(sim.run.scenario.with_overrides(steps=sim.trace.n_steps)
                         .physics_dict())
 
 
@@ -184,8 +181,9 @@ def write_files(out: str | Path, files: dict[str, str], *, damaged_ok: bool = Fa
     """Write ``files`` as the folder ``out``, atomically (:func:`_partial_folder`)."""
     out = Path(out)
     with _partial_folder(out, damaged_ok) as tmp:
-        for name, text in files.items():
-            (tmp / name).write_text(text)
+        for name, text in files.items():  # (as write_run writes them: the same bytes)
+            with open(tmp / name, "w", newline="", encoding="utf-8") as fh:
+                fh.write(text)
     return out
 
 

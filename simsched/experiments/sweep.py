@@ -34,7 +34,6 @@ of different inputs (:mod:`simsched.experiments.sweep_index`).
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -74,7 +73,7 @@ from simsched.experiments.sweep_index import (
     identity,
     open_index,
     point_fingerprint,
-    read_summary,
+    read_finished,
     write_index,
 )
 from simsched.experiments.sweep_plan import (  # noqa: F401  (the sweep's API, re-exported)
@@ -162,15 +161,6 @@ def _output(job: PointJob, trace: Trace, result, tasks, wall=None) -> PointOutpu
 _TRACES: dict[str, Trace] = {}
 
 
-def _kept_iterations(folder: Path) -> set[int]:
-    """The iterations whose task records a finished point's folder holds."""
-    try:
-        kept = json.loads((folder / "run.json").read_text(encoding="utf-8"))["task_iterations"]
-        return {int(i) for i in kept}
-    except (OSError, ValueError, KeyError, TypeError):
-        return set()
-
-
 def _load_trace(path: str) -> Trace:
     # One trace per worker process: every point of a sweep reads the same one.
     if path not in _TRACES:
@@ -214,17 +204,16 @@ class _OpenSweep:
         self.stale = sorted(k for k in before
                             if k in self.prints and prints.get(k) != self.prints[k])
         self.done = before - set(self.stale)
-        read = {k: read_summary(self.out / "points" / k) for k in sorted(self.done)}
-        damaged = sorted(k for k, summary in read.items() if summary is None)
-        self.summaries = {k: summary for k, summary in read.items() if summary is not None}
+        read = {k: read_finished(self.out / "points" / k) for k in sorted(self.done)}
+        damaged = sorted(k for k, (summary, _) in read.items() if summary is None)
+        self.summaries = {k: summary for k, (summary, _) in read.items() if summary is not None}
         self.done -= set(damaged)
         # A finished point without the task records this run asks for (a rerun
         # with another --tasks) runs again; the choice is checked even when
         # every point is finished.
         wanted = set(select_iterations(spec.tasks, self.first.steps))
         worst = spec.tasks_at_worst or {}
-        lacking = sorted(k for k in self.done if k not in worst
-                         and not wanted <= _kept_iterations(self.out / "points" / k))
+        lacking = sorted(k for k in self.done if k not in worst and not wanted <= read[k][1])
         self.done -= set(lacking)
         self.todo = [(p, r) for p, r in self.points if p.key not in self.done]
         for p, _ in self.todo:  # a point's folder must take its results when it ends

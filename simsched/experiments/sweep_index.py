@@ -40,10 +40,10 @@ def identity(run: ResolvedRun, seed_axis: bool = False) -> dict[str, Any]:
     return {"scenario": sc.name, "scenario_hash": scenario_hash(sc.physics_dict())[:16],
             "steps": sc.time.steps, "scale": sc.scale,
             "seed": "per point" if seed_axis else run.seed,
-            "calibration": _real(run.cpu_model.source)}
+            "calibration": one_spelling(run.cpu_model.source)}
 
 
-def _real(path: str) -> str:
+def one_spelling(path: str) -> str:
     """One spelling per file (``cal.json``, ``./cal.json``, its absolute path)."""
     return os.path.realpath(path) if path and not path.startswith("<") else path
 
@@ -57,8 +57,8 @@ def point_fingerprint(run: ResolvedRun) -> str:
     which covers the physics revision.
     """
     config = run.describe()
-    config["machine"] = config["machine"] | {"source": _real(config["machine"]["source"])}
-    config["calibration"] = _real(config["calibration"])
+    config["machine"] = config["machine"] | {"source": one_spelling(config["machine"]["source"])}
+    config["calibration"] = one_spelling(config["calibration"])
     doc = {"config": config, "profile": repr(run.profile),
            "calibration": repr((run.cpu_model.fits, run.cpu_model.machine)),
            "scenario": scenario_hash(run.scenario.physics_dict()), "code": code_fingerprint()}
@@ -111,7 +111,7 @@ def open_index(out: Path, identity: dict, points: Iterable[SweepPoint]) -> dict:
                               "choose another --out")
         if isinstance(old.get("identity"), dict) and isinstance(
                 old["identity"].get("calibration"), str):  # written before one spelling
-            old["identity"]["calibration"] = _real(old["identity"]["calibration"])
+            old["identity"]["calibration"] = one_spelling(old["identity"]["calibration"])
         if old.get("identity") != identity:
             diff = sorted(k for k in identity if old.get("identity", {}).get(k) != identity[k])
             axis = ["a seed per point" if s == "per point" else "one seed"
@@ -173,10 +173,16 @@ def atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def read_summary(folder: Path) -> dict[str, Any] | None:
-    """A finished point's summary, or None if its ``run.json`` is damaged."""
+def read_finished(folder: Path) -> tuple[dict[str, Any] | None, set[int]]:
+    """A finished point's summary (None if its ``run.json`` is damaged) and
+    the iterations whose task records its folder holds, from one read."""
     try:
-        summary = json.loads((folder / "run.json").read_text(encoding="utf-8"))["summary"]
+        doc = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+        summary = doc["summary"]
     except (OSError, ValueError, KeyError, TypeError):
-        return None
-    return summary if isinstance(summary, dict) else None
+        return None, set()
+    try:
+        kept = {int(i) for i in doc.get("task_iterations", [])}
+    except (TypeError, ValueError):
+        kept = set()
+    return (summary if isinstance(summary, dict) else None), kept

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -17,6 +16,7 @@ import numpy as np
 
 from simsched.errors import ConfigError
 from simsched.experiments.simulate import ResolvedRun, RunConfig, resolve
+from simsched.experiments.sweep_index import one_spelling
 from simsched.policies import POLICIES
 from simsched.scenario import load_scenario
 
@@ -114,7 +114,7 @@ def plan_sweep(scenario: str, *, gpus: Sequence[int], cpus: Sequence[int],
                             if seeds is not None:
                                 at += f", seed {s}"
                             raise ConfigError("sweep", at, str(err)) from None
-                        here = os.path.realpath(run.profile.source)
+                        here = one_spelling(run.profile.source)
                         given, source = sources.setdefault(run.machine_name, (machine, here))
                         if source != here:
                             raise ConfigError("--machine", None, f"{given or 'the default'} and "
